@@ -1,0 +1,627 @@
+"""Exact GP regression on surface points, incremental, with a cached candidate grid.
+
+The model (thesis eqs. 3.1-3.2, with a mean basis):
+
+    y = H(x) beta + f(x) + eps,  f ~ GP(0, s_f^2 k),  eps ~ N(0, s_n^2)
+
+with ``k`` a unit-variance kernel, ``H`` a mean basis (none, a constant, or a linear
+trend ``[1, x, y]``) whose coefficients ``beta`` have a vague prior (generalised least
+squares, i.e. ordinary / universal kriging), and ``s_f``, ``s_n`` given as fractions of
+a data *scale* (by default the observed measurement range) so that one set of defaults
+fits any probe's units.
+
+Because the posterior mean depends on the kernel only through ``K0 + r^2 I`` with
+``r = s_n / s_f``, the Cholesky factor ``L`` of that matrix is independent of the scale.
+The model keeps ``L`` and, for a fixed candidate grid of ``N`` points, the rows
+``V = L^-1 K0(X, grid)``, so that adding a point costs O(n N) instead of a refit:
+
+    mu(grid)  = H_g beta + V^T a - (V^T B) beta,   a = L^-1 y,  B = L^-1 H(X)
+    var(grid) = s_f^2 (1 - colsum(V * V))          (latent f, beta plugged in)
+
+Variance-only conditioning (:meth:`GaussianProcess.fantasy`) extends the same factor
+with hypothetical points and shares its rows with the later real update.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import cho_solve, solve_triangular
+
+from palpate.errors import ConfigError, DataError, NumericalFailure
+from palpate.geometry import as_points
+from palpate.gp.kernels import KERNELS, Kernel, make_kernel
+
+__all__ = ["GPHyperparameters", "GaussianProcess", "Fantasy", "MeanBasis"]
+
+F64 = NDArray[np.float64]
+MeanBasis = Literal["zero", "constant", "linear"]
+
+#: Default bound on any (grid points x samples) float64 matrix the GP allocates, bytes.
+DEFAULT_MEMORY_BUDGET = 512 * 2**20
+
+
+@dataclass(frozen=True)
+class GPHyperparameters:
+    """Kernel, signal and noise of the GP.
+
+    Attributes
+    ----------
+    lengthscale:
+        Kernel lengthscale, metres (or an (lx, ly) pair). Default 2.5 mm: of the order
+        of a stiff inclusion's edge width under the 2.25 mm tip, and a tenth of the
+        thesis's 2.5 cm region.
+    signal_std, noise_std:
+        Prior standard deviation of the latent map and of the measurement noise, as
+        fractions of the data scale (the observed range by default; absolute units
+        when the model's ``scale`` is ``"absolute"``).
+    kernel:
+        ``se`` (squared exponential, the thesis's choice) or ``matern12|32|52``.
+    """
+
+    lengthscale: float | tuple[float, float] = 2.5e-3
+    signal_std: float = 0.5
+    noise_std: float = 0.05
+    kernel: str = "se"
+
+    def __post_init__(self) -> None:
+        make_kernel(self.kernel, self.lengthscale)  # validates kernel and lengthscale
+        for name in ("signal_std", "noise_std"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"GPHyperparameters.{name} must be finite and >= 0; got {v!r}")
+        if self.signal_std <= 0:
+            raise ConfigError(f"GPHyperparameters.signal_std must be > 0; got {self.signal_std!r}")
+        if self.kernel not in KERNELS:
+            raise ConfigError(f"unknown kernel {self.kernel!r}")
+
+    def make_kernel(self) -> Kernel:
+        return make_kernel(self.kernel, self.lengthscale)
+
+    def with_(self, **changes: object) -> GPHyperparameters:
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+def _basis(points: F64, kind: MeanBasis, origin: F64, span: F64) -> F64:
+    """Mean basis H (m, p) at points (m, 2): p = 0, 1 or 3."""
+    m = len(points)
+    if kind == "zero":
+        return np.empty((m, 0))
+    if kind == "constant":
+        return np.ones((m, 1))
+    u = (points - origin) / span
+    return np.column_stack([np.ones(m), u[:, 0], u[:, 1]])
+
+
+@dataclass
+class _Rows:
+    """One point's contribution to the factor: L row ``l`` and diagonal ``d``, grid row ``v``."""
+
+    x: F64
+    l: F64
+    d: float
+    v: F64 | None
+
+
+@dataclass
+class Fantasy:
+    """Variance-only conditioning of a GP on hypothetical points (mean unchanged).
+
+    Created by :meth:`GaussianProcess.fantasy`; :meth:`add` conditions on one more
+    point. ``variance`` is the grid's latent variance (N,) after all added points, in
+    the same units as :attr:`GaussianProcess.grid_variance`.
+    """
+
+    gp: GaussianProcess
+    version: int
+    s0: F64
+    rows: list[_Rows] = field(default_factory=list)
+
+    @property
+    def points(self) -> F64:
+        return np.array([r.x for r in self.rows]).reshape(-1, 2)
+
+    @property
+    def variance(self) -> F64:
+        return self.s0 * self.gp.signal_variance
+
+    def add(self, x: ArrayLike) -> Fantasy:
+        """Condition on a hypothetical noisy observation at ``x`` (2,), metres."""
+        gp = self.gp
+        if gp.version != self.version:
+            raise DataError("this fantasy is stale: the GP was updated after it was made")
+        p = as_points(x, name="fantasy point")[0]
+        row = gp._new_row(p, self.rows, with_grid=True)
+        assert row.v is not None
+        self.s0 -= row.v * row.v
+        np.maximum(self.s0, 0.0, out=self.s0)
+        self.rows.append(row)
+        return self
+
+
+class GaussianProcess:
+    """Exact GP with incremental updates and an optional cached candidate grid.
+
+    Parameters
+    ----------
+    hyper:
+        :class:`GPHyperparameters`.
+    grid:
+        Optional candidate points (N, 2), metres, over which mean and variance are kept
+        up to date as data arrive (``grid_mean``, ``grid_variance``).
+    mean:
+        Mean basis: ``"zero"``, ``"constant"`` (default; generalised-least-squares
+        constant, i.e. ordinary kriging) or ``"linear"`` (a trend in x and y, universal
+        kriging).
+    scale:
+        ``"range"`` (default): ``signal_std`` and ``noise_std`` are fractions of the
+        observed range of y; ``"absolute"``: they are in y's units.
+    jitter:
+        Floor on the noise-to-signal variance ratio added to the diagonal, so duplicate
+        points never make the factor singular. The ratio used is ``jitter_used``.
+    memory_budget:
+        Largest (grid x samples) float64 matrix allowed, bytes; adding a point beyond
+        it raises ``NumericalFailure`` before allocating (use a scalable model).
+    """
+
+    def __init__(
+        self,
+        hyper: GPHyperparameters | None = None,
+        *,
+        grid: ArrayLike | None = None,
+        mean: MeanBasis = "constant",
+        scale: Literal["range", "absolute"] = "range",
+        jitter: float = 1e-8,
+        memory_budget: int = DEFAULT_MEMORY_BUDGET,
+        bounds: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        self.hyper = hyper or GPHyperparameters()
+        if mean not in ("zero", "constant", "linear"):
+            raise ConfigError(f"mean must be 'zero', 'constant' or 'linear'; got {mean!r}")
+        if scale not in ("range", "absolute"):
+            raise ConfigError(f"scale must be 'range' or 'absolute'; got {scale!r}")
+        if not (jitter >= 0 and math.isfinite(jitter)):
+            raise ConfigError(f"jitter must be >= 0; got {jitter!r}")
+        self.mean_kind: MeanBasis = mean
+        self.scale_kind = scale
+        self.jitter = float(jitter)
+        self.memory_budget = int(memory_budget)
+        self.kernel = self.hyper.make_kernel()
+        self.grid: F64 | None = None if grid is None else as_points(grid, name="grid")
+        if bounds is None:
+            ref = self.grid if self.grid is not None else np.array([[0.0, 0.0], [1.0, 1.0]])
+            lo, hi = ref.min(axis=0), ref.max(axis=0)
+        else:
+            lo, hi = np.array(bounds[:2]), np.array(bounds[2:])
+        self._origin = lo
+        self._span = np.where(hi - lo > 0, hi - lo, 1.0)
+        self.version = 0
+        self._reset()
+
+    # --- state -------------------------------------------------------------------
+    def _reset(self) -> None:
+        cap = 64
+        self.n = 0
+        self._X = np.empty((cap, 2))
+        self._y = np.empty(cap)
+        self._L = np.zeros((cap, cap))
+        self._a = np.empty(cap)
+        p = self.p
+        self._B = np.empty((cap, p))
+        N = self.n_grid
+        self._V = np.empty((cap, N)) if self.grid is not None else None
+        self._Va = np.zeros(N)
+        self._VB = np.zeros((N, p))
+        self._s0 = np.ones(N)
+        self._Hg = _basis(self.grid, self.mean_kind, self._origin, self._span) if self.grid is not None else None
+        self.version += 1
+
+    @property
+    def p(self) -> int:
+        return {"zero": 0, "constant": 1, "linear": 3}[self.mean_kind]
+
+    @property
+    def n_grid(self) -> int:
+        return 0 if self.grid is None else len(self.grid)
+
+    @property
+    def X(self) -> F64:
+        """Training inputs (n, 2), metres (a read-only view)."""
+        v = self._X[: self.n]
+        v.setflags(write=False)
+        return v
+
+    @property
+    def y(self) -> F64:
+        """Training targets (n,) (a read-only view)."""
+        v = self._y[: self.n]
+        v.setflags(write=False)
+        return v
+
+    @property
+    def noise_ratio2(self) -> float:
+        r = self.hyper.noise_std / self.hyper.signal_std
+        return r * r
+
+    @property
+    def jitter_used(self) -> float:
+        """The variance ratio actually added to the diagonal of ``K0``."""
+        return max(self.noise_ratio2, self.jitter)
+
+    @property
+    def scale(self) -> float:
+        """Data scale: the observed range of y (1.0 before two distinct values arrive)."""
+        if self.scale_kind == "absolute" or self.n == 0:
+            return 1.0
+        r = float(self._y[: self.n].max() - self._y[: self.n].min())
+        return r if r > 0 else 1.0
+
+    @property
+    def signal_variance(self) -> float:
+        return (self.hyper.signal_std * self.scale) ** 2
+
+    @property
+    def noise_variance(self) -> float:
+        return self.signal_variance * self.jitter_used
+
+    # --- adding data ---------------------------------------------------------------
+    def _ensure_capacity(self, n_new: int) -> None:
+        need = self.n + n_new
+        if self.grid is not None and need * self.n_grid * 8 > self.memory_budget:
+            raise NumericalFailure(
+                f"the exact GP would hold a {need} x {self.n_grid} float64 matrix "
+                f"({need * self.n_grid * 8 / 2**20:.0f} MiB), over its memory budget of "
+                f"{self.memory_budget / 2**20:.0f} MiB; use a scalable model or raise memory_budget"
+            )
+        cap = len(self._y)
+        if need <= cap:
+            return
+        new = max(need, 2 * cap)
+        if self.grid is not None:
+            new = max(need, min(new, self.memory_budget // (8 * max(self.n_grid, 1))))
+        n = self.n
+        X = np.empty((new, 2))
+        X[:n] = self._X[:n]
+        y = np.empty(new)
+        y[:n] = self._y[:n]
+        L = np.zeros((new, new))
+        L[:n, :n] = self._L[:n, :n]
+        a = np.empty(new)
+        a[:n] = self._a[:n]
+        B = np.empty((new, self.p))
+        B[:n] = self._B[:n]
+        self._X, self._y, self._L, self._a, self._B = X, y, L, a, B
+        if self._V is not None:
+            V = np.empty((new, self.n_grid))
+            V[:n] = self._V[:n]
+            self._V = V
+
+    def _new_row(self, x: F64, pending: Sequence[_Rows], *, with_grid: bool) -> _Rows:
+        """Factor row for point x given the current data plus ``pending`` extra rows."""
+        n, m = self.n, len(pending)
+        k = np.empty(n + m)
+        if n:
+            k[:n] = self.kernel(x[None, :], self._X[:n])[0]
+        for j, r in enumerate(pending):
+            k[n + j] = self.kernel(x[None, :], r.x[None, :])[0, 0]
+        l = np.empty(n + m)
+        if n:
+            l[:n] = solve_triangular(self._L[:n, :n], k[:n], lower=True, check_finite=False)
+        for j, r in enumerate(pending):
+            l[n + j] = (k[n + j] - r.l[: n + j] @ l[: n + j]) / r.d
+        d2 = 1.0 + self.jitter_used - float(l @ l)
+        if not d2 > 1e-14:
+            raise NumericalFailure(
+                f"Cholesky update failed at point {x.tolist()} (pivot {d2:.3e}); "
+                "the point duplicates the data more closely than the noise allows: try a larger noise_std or jitter"
+            )
+        d = math.sqrt(d2)
+        v = None
+        if with_grid and self.grid is not None:
+            kg = self.kernel(x[None, :], self.grid)[0]
+            if n:
+                assert self._V is not None
+                kg -= l[:n] @ self._V[:n]
+            for j, r in enumerate(pending):
+                assert r.v is not None
+                kg -= l[n + j] * r.v
+            kg /= d
+            v = kg
+        return _Rows(x=x.copy(), l=l, d=d, v=v)
+
+    def add(self, X: ArrayLike, y: ArrayLike, *, fantasy: Fantasy | None = None) -> GaussianProcess:
+        """Condition on observations ``y`` (m,) at ``X`` (m, 2) metres; returns self.
+
+        If ``fantasy`` was made on the current state and its points are exactly ``X``
+        (in any order), its factor rows are reused and the update costs O(m n) plus
+        O(m N) on the grid. Raises ``DataError`` (and changes nothing) on non-finite or
+        mis-shaped input.
+        """
+        Xa = as_points(X, name="X")
+        ya = np.asarray(y, dtype=np.float64).reshape(-1)
+        if len(ya) != len(Xa):
+            raise DataError(f"X has {len(Xa)} points but y has {len(ya)} values")
+        if not np.all(np.isfinite(ya)):
+            i = int(np.argwhere(~np.isfinite(ya))[0, 0])
+            raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (the sample is not used)")
+        if len(Xa) == 0:
+            return self
+        rows: list[_Rows] | None = None
+        if fantasy is not None and fantasy.version == self.version and len(fantasy.rows) == len(Xa):
+            fx = fantasy.points
+            order = _match_rows(fx, Xa)
+            if order is not None:
+                rows = fantasy.rows
+                Xa, ya = Xa[order], ya[order]
+        self._ensure_capacity(len(Xa))
+        if rows is None:
+            self._add_block(Xa, ya)
+        else:
+            self._add_rows(rows, ya)
+        self.version += 1
+        return self
+
+    def _add_rows(self, rows: Sequence[_Rows], y: F64) -> None:
+        for r, yi in zip(rows, y, strict=True):
+            n = self.n
+            self._X[n] = r.x
+            self._y[n] = yi
+            self._L[n, :n] = r.l
+            self._L[n, n] = r.d
+            h = _basis(r.x[None, :], self.mean_kind, self._origin, self._span)[0]
+            self._a[n] = (yi - r.l @ self._a[:n]) / r.d
+            self._B[n] = (h - r.l @ self._B[:n]) / r.d
+            if self._V is not None and r.v is not None:
+                self._V[n] = r.v
+                self._grid_absorb(n, n + 1)
+            self.n = n + 1
+
+    def _add_block(self, Xn: F64, yn: F64) -> None:
+        n, m = self.n, len(Xn)
+        K12 = self.kernel(self._X[:n], Xn) if n else np.empty((0, m))
+        K22 = self.kernel(Xn, Xn)
+        K22[np.diag_indices(m)] += self.jitter_used
+        if n:
+            L12 = solve_triangular(self._L[:n, :n], K12, lower=True, check_finite=False)
+            S = K22 - L12.T @ L12
+        else:
+            L12 = K12
+            S = K22
+        try:
+            L22 = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError as exc:
+            raise NumericalFailure(
+                f"Cholesky of the {m} new points failed (smallest diagonal {np.min(np.diag(S)):.3e}); "
+                "points duplicate each other more closely than the noise allows: try a larger noise_std or jitter"
+            ) from exc
+        H = _basis(Xn, self.mean_kind, self._origin, self._span)
+        sl = slice(n, n + m)
+        self._X[sl] = Xn
+        self._y[sl] = yn
+        self._L[sl, :n] = L12.T
+        self._L[sl, sl] = L22
+        self._a[sl] = solve_triangular(L22, yn - L12.T @ self._a[:n], lower=True, check_finite=False)
+        self._B[sl] = solve_triangular(L22, H - L12.T @ self._B[:n], lower=True, check_finite=False)
+        if self._V is not None:
+            assert self.grid is not None
+            for c0 in range(0, self.n_grid, self._grid_chunk(m)):
+                c1 = min(self.n_grid, c0 + self._grid_chunk(m))
+                Kg = self.kernel(Xn, self.grid[c0:c1])
+                if n:
+                    Kg -= L12.T @ self._V[:n, c0:c1]
+                self._V[sl, c0:c1] = solve_triangular(L22, Kg, lower=True, check_finite=False)
+            self._grid_absorb(n, n + m)
+        self.n = n + m
+
+    def _grid_chunk(self, rows: int) -> int:
+        return max(256, int(min(self.memory_budget, 64 * 2**20) // (8 * max(rows, 1))))
+
+    def _grid_absorb(self, i0: int, i1: int) -> None:
+        """Fold factor rows i0..i1 of V into the grid's running sums."""
+        assert self._V is not None
+        Vn = self._V[i0:i1]
+        self._Va += Vn.T @ self._a[i0:i1]
+        if self.p:
+            self._VB += Vn.T @ self._B[i0:i1]
+        self._s0 -= np.einsum("ij,ij->j", Vn, Vn)
+        np.maximum(self._s0, 0.0, out=self._s0)
+
+    def fit(self, X: ArrayLike, y: ArrayLike) -> GaussianProcess:
+        """Forget all data, then condition on ``y`` (n,) at ``X`` (n, 2); returns self."""
+        Xa = as_points(X, name="X")
+        ya = np.asarray(y, dtype=np.float64).reshape(-1)
+        if len(ya) != len(Xa) or not np.all(np.isfinite(ya)):
+            raise DataError(f"fit needs finite y of the same length as X; got {len(Xa)} points and y of shape {ya.shape}")
+        self._reset()
+        return self.add(Xa, ya)
+
+    def set_hyperparameters(self, hyper: GPHyperparameters) -> GaussianProcess:
+        """Change hyperparameters and refactor the existing data; returns self."""
+        X, y = self._X[: self.n].copy(), self._y[: self.n].copy()
+        self.hyper = hyper
+        self.kernel = hyper.make_kernel()
+        self._reset()
+        if len(X):
+            self.add(X, y)
+        return self
+
+    # --- posterior -----------------------------------------------------------------
+    def beta(self) -> F64:
+        """GLS mean coefficients (p,) in y units (vague prior; a tiny ridge keeps it defined)."""
+        p, n = self.p, self.n
+        if p == 0:
+            return np.empty(0)
+        if n == 0:
+            return np.zeros(p)
+        B = self._B[:n]
+        A = B.T @ B
+        A[np.diag_indices(p)] += 1e-10 * max(1.0, float(np.trace(A)) / p)
+        return np.linalg.solve(A, B.T @ self._a[:n])
+
+    def _require_grid(self) -> None:
+        if self.grid is None:
+            raise ConfigError("this GP was made without a grid; use predict(points)")
+
+    @property
+    def grid_mean(self) -> F64:
+        """Posterior mean (N,) on the grid, y units."""
+        self._require_grid()
+        assert self._Hg is not None
+        beta = self.beta()
+        if self.p == 0:
+            return self._Va.copy()
+        return self._Hg @ beta + self._Va - self._VB @ beta
+
+    def grid_trend(self) -> F64:
+        """The fitted trend part ``H(grid) beta`` (N,) of the mean."""
+        self._require_grid()
+        assert self._Hg is not None
+        return self._Hg @ self.beta() if self.p else np.zeros(self.n_grid)
+
+    @property
+    def grid_variance(self) -> F64:
+        """Posterior latent variance (N,) on the grid, y units squared (never negative)."""
+        self._require_grid()
+        return self._s0 * self.signal_variance
+
+    @property
+    def grid_std(self) -> F64:
+        return np.sqrt(self.grid_variance)
+
+    def predict(self, points: ArrayLike, *, chunk: int | None = None) -> tuple[F64, F64]:
+        """Posterior mean and latent standard deviation, each (m,), at ``points`` (m, 2)."""
+        P = as_points(points)
+        n, m = self.n, len(P)
+        beta = self.beta()
+        H = _basis(P, self.mean_kind, self._origin, self._span)
+        mu = np.empty(m)
+        s0 = np.empty(m)
+        step = chunk or self._grid_chunk(max(n, 1))
+        for c0 in range(0, m, step):
+            c1 = min(m, c0 + step)
+            if n:
+                Vc = solve_triangular(self._L[:n, :n], self.kernel(self._X[:n], P[c0:c1]), lower=True, check_finite=False)
+                Bb = self._B[:n] @ beta if self.p else np.zeros(n)
+                mu[c0:c1] = (H[c0:c1] @ beta if self.p else 0.0) + Vc.T @ (self._a[:n] - Bb)
+                s0[c0:c1] = 1.0 - np.einsum("ij,ij->j", Vc, Vc)
+            else:
+                mu[c0:c1] = H[c0:c1] @ beta if self.p else 0.0
+                s0[c0:c1] = 1.0
+        return mu, np.sqrt(np.maximum(s0, 0.0) * self.signal_variance)
+
+    def fantasy(self) -> Fantasy:
+        """Start a variance-only conditioning of the grid (see :class:`Fantasy`)."""
+        self._require_grid()
+        return Fantasy(self, self.version, self._s0.copy())
+
+    # --- hyperparameters ---------------------------------------------------------------
+    def log_marginal_likelihood(self, hyper: GPHyperparameters | None = None) -> float:
+        """Log marginal likelihood of the current data (mean coefficients profiled out).
+
+        Computed on y divided by the data scale, so its value does not depend on units.
+        """
+        hp = hyper or self.hyper
+        n = self.n
+        if n == 0:
+            raise DataError("the marginal likelihood needs at least one observation")
+        return _lml(self._X[:n], self._y[:n] / self.scale, hp, self.mean_kind, self._origin, self._span, self.jitter)
+
+    def fit_hyperparameters(
+        self,
+        *,
+        rng: np.random.Generator | int | None = 0,
+        restarts: int = 4,
+        lengthscale_bounds: tuple[float, float] = (5e-4, 2e-2),
+        signal_bounds: tuple[float, float] = (0.05, 5.0),
+        noise_bounds: tuple[float, float] = (1e-3, 1.0),
+        fit_noise: bool = True,
+    ) -> GPHyperparameters:
+        """Maximise the marginal likelihood over lengthscale, signal and noise; refactor.
+
+        Starts from the current values and ``restarts`` log-uniform draws within the
+        bounds (lengthscale in metres, the others as fractions of the data scale).
+        Returns the new :class:`GPHyperparameters`, which are also applied.
+        """
+        from scipy.optimize import minimize
+
+        if self.n < 3:
+            raise DataError(f"fitting hyperparameters needs at least 3 observations; have {self.n}")
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        X, yn = self._X[: self.n].copy(), self._y[: self.n] / self.scale
+        bounds = [tuple(np.log(lengthscale_bounds)), tuple(np.log(signal_bounds))]
+        if fit_noise:
+            bounds.append(tuple(np.log(noise_bounds)))
+        ls0 = float(np.mean(self.hyper.lengthscale))
+
+        def unpack(t: F64) -> GPHyperparameters:
+            noise = math.exp(t[2]) if fit_noise else self.hyper.noise_std
+            return replace(self.hyper, lengthscale=math.exp(t[0]), signal_std=math.exp(t[1]), noise_std=noise)
+
+        def objective(t: F64) -> float:
+            try:
+                return -_lml(X, yn, unpack(t), self.mean_kind, self._origin, self._span, self.jitter)
+            except (NumericalFailure, np.linalg.LinAlgError):
+                return 1e25
+
+        def clip(v: float, b: tuple[float, float]) -> float:
+            return min(max(v, b[0]), b[1])
+
+        start = [clip(math.log(ls0), bounds[0]), clip(math.log(self.hyper.signal_std), bounds[1])]
+        if fit_noise:
+            start.append(clip(math.log(max(self.hyper.noise_std, noise_bounds[0])), bounds[2]))
+        starts = [np.array(start)] + [np.array([gen.uniform(*b) for b in bounds]) for _ in range(restarts)]
+        best: tuple[float, F64] | None = None
+        for s in starts:
+            res = minimize(objective, s, method="L-BFGS-B", bounds=bounds)
+            if best is None or res.fun < best[0]:
+                best = (float(res.fun), np.asarray(res.x))
+        assert best is not None
+        hp = unpack(best[1])
+        self.set_hyperparameters(hp)
+        return hp
+
+
+def _lml(X: F64, y: F64, hp: GPHyperparameters, mean: MeanBasis, origin: F64, span: F64, jitter: float) -> float:
+    """Log marginal likelihood of y (n,) with beta at its GLS estimate."""
+    n = len(y)
+    r2 = max((hp.noise_std / hp.signal_std) ** 2, jitter)
+    s2 = hp.signal_std**2
+    K = hp.make_kernel()(X, X)
+    K[np.diag_indices(n)] += r2
+    K *= s2
+    try:
+        L = np.linalg.cholesky(K)
+    except np.linalg.LinAlgError as exc:
+        raise NumericalFailure("kernel matrix not positive definite") from exc
+    H = _basis(X, mean, origin, span)
+    resid = y
+    if H.shape[1]:
+        KiH = cho_solve((L, True), H)
+        A = H.T @ KiH
+        A[np.diag_indices(len(A))] += 1e-10
+        beta = np.linalg.solve(A, KiH.T @ y)
+        resid = y - H @ beta
+    alpha = cho_solve((L, True), resid)
+    return float(-0.5 * resid @ alpha - np.log(np.diag(L)).sum() - 0.5 * n * math.log(2 * math.pi))
+
+
+def _match_rows(A: F64, B: F64) -> NDArray[np.intp] | None:
+    """Permutation ``order`` with ``B[order] == A`` exactly, or None."""
+    if A.shape != B.shape:
+        return None
+    ka = [a.tobytes() for a in A]
+    index: dict[bytes, list[int]] = {}
+    for i, b in enumerate(B):
+        index.setdefault(b.tobytes(), []).append(i)
+    order = []
+    for k in ka:
+        lst = index.get(k)
+        if not lst:
+            return None
+        order.append(lst.pop())
+    return np.asarray(order, dtype=np.intp)
