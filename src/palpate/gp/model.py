@@ -40,7 +40,7 @@ from palpate.gp.kernels import KERNELS, Kernel, make_kernel
 __all__ = ["GPHyperparameters", "GaussianProcess", "Fantasy", "MeanBasis"]
 
 F64 = NDArray[np.float64]
-MeanBasis = Literal["zero", "constant", "linear"]
+MeanBasis = Literal["zero", "constant", "baseline", "linear"]
 
 #: Default bound on any (grid points x samples) float64 matrix the GP allocates, bytes.
 DEFAULT_MEMORY_BUDGET = 512 * 2**20
@@ -61,13 +61,18 @@ class GPHyperparameters:
         fractions of the data scale (the observed range by default; absolute units
         when the model's ``scale`` is ``"absolute"``).
     kernel:
-        ``se`` (squared exponential, the thesis's choice) or ``matern12|32|52``.
+        ``matern32`` (default) , ``se`` (squared exponential, the thesis's choice) or
+        ``matern12|52``. Matern 3/2 is the default because, measured on the thesis
+        protocol, the smoother SE kernel overshoots at the sharp edge of a stiff
+        inclusion, which drags ``min mu`` below the baseline and the implicit level
+        with it (ILS-UCB at 1 % noise: 0.96 % error with SE, 0.11 % with Matern 3/2,
+        both at 2.5 mm; ``palpate table31 --kernel se`` reproduces the SE numbers).
     """
 
     lengthscale: float | tuple[float, float] = 2.5e-3
     signal_std: float = 0.5
     noise_std: float = 0.05
-    kernel: str = "se"
+    kernel: str = "matern32"
 
     def __post_init__(self) -> None:
         make_kernel(self.kernel, self.lengthscale)  # validates kernel and lengthscale
@@ -92,7 +97,7 @@ def _basis(points: F64, kind: MeanBasis, origin: F64, span: F64) -> F64:
     m = len(points)
     if kind == "zero":
         return np.empty((m, 0))
-    if kind == "constant":
+    if kind in ("constant", "baseline"):
         return np.ones((m, 1))
     u = (points - origin) / span
     return np.column_stack([np.ones(m), u[:, 0], u[:, 1]])
@@ -121,6 +126,7 @@ class Fantasy:
     version: int
     s0: F64
     rows: list[_Rows] = field(default_factory=list)
+    _V: F64 | None = field(default=None, repr=False)
 
     @property
     def points(self) -> F64:
@@ -136,8 +142,16 @@ class Fantasy:
         if gp.version != self.version:
             raise DataError("this fantasy is stale: the GP was updated after it was made")
         p = as_points(x, name="fantasy point")[0]
-        row = gp._new_row(p, self.rows, with_grid=True)
+        m = len(self.rows)
+        if self._V is None or m >= len(self._V):
+            grown = np.empty((max(16, 2 * m), gp.n_grid))
+            if self._V is not None and m:
+                grown[:m] = self._V[:m]
+            self._V = grown
+        row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V)
         assert row.v is not None
+        self._V[m] = row.v
+        row.v = self._V[m]
         self.s0 -= row.v * row.v
         np.maximum(self.s0, 0.0, out=self.s0)
         self.rows.append(row)
@@ -155,9 +169,11 @@ class GaussianProcess:
         Optional candidate points (N, 2), metres, over which mean and variance are kept
         up to date as data arrive (``grid_mean``, ``grid_variance``).
     mean:
-        Mean basis: ``"zero"``, ``"constant"`` (default; generalised-least-squares
-        constant, i.e. ordinary kriging) or ``"linear"`` (a trend in x and y, universal
-        kriging).
+        Mean basis: ``"zero"``; ``"constant"`` (the generalised-least-squares constant,
+        i.e. ordinary kriging); ``"baseline"`` (default in sessions: a constant equal to
+        the ``baseline_quantile`` of the observed values, so unexplored tissue reverts to
+        the healthy baseline rather than to the average of boundary-seeking samples); or
+        ``"linear"`` (a GLS trend in x and y, universal kriging).
     scale:
         ``"range"`` (default): ``signal_std`` and ``noise_std`` are fractions of the
         observed range of y; ``"absolute"``: they are in y's units.
@@ -179,10 +195,14 @@ class GaussianProcess:
         jitter: float = 1e-8,
         memory_budget: int = DEFAULT_MEMORY_BUDGET,
         bounds: tuple[float, float, float, float] | None = None,
+        baseline_quantile: float = 0.1,
     ) -> None:
         self.hyper = hyper or GPHyperparameters()
-        if mean not in ("zero", "constant", "linear"):
-            raise ConfigError(f"mean must be 'zero', 'constant' or 'linear'; got {mean!r}")
+        if mean not in ("zero", "constant", "baseline", "linear"):
+            raise ConfigError(f"mean must be 'zero', 'constant', 'baseline' or 'linear'; got {mean!r}")
+        if not (0.0 <= baseline_quantile <= 1.0):
+            raise ConfigError(f"baseline_quantile must be in [0, 1]; got {baseline_quantile!r}")
+        self.baseline_quantile = float(baseline_quantile)
         if scale not in ("range", "absolute"):
             raise ConfigError(f"scale must be 'range' or 'absolute'; got {scale!r}")
         if not (jitter >= 0 and math.isfinite(jitter)):
@@ -223,7 +243,7 @@ class GaussianProcess:
 
     @property
     def p(self) -> int:
-        return {"zero": 0, "constant": 1, "linear": 3}[self.mean_kind]
+        return {"zero": 0, "constant": 1, "baseline": 1, "linear": 3}[self.mean_kind]
 
     @property
     def n_grid(self) -> int:
@@ -301,7 +321,7 @@ class GaussianProcess:
             V[:n] = self._V[:n]
             self._V = V
 
-    def _new_row(self, x: F64, pending: Sequence[_Rows], *, with_grid: bool) -> _Rows:
+    def _new_row(self, x: F64, pending: Sequence[_Rows], *, with_grid: bool, pending_V: F64 | None = None) -> _Rows:
         """Factor row for point x given the current data plus ``pending`` extra rows."""
         n, m = self.n, len(pending)
         k = np.empty(n + m)
@@ -327,9 +347,13 @@ class GaussianProcess:
             if n:
                 assert self._V is not None
                 kg -= l[:n] @ self._V[:n]
-            for j, r in enumerate(pending):
-                assert r.v is not None
-                kg -= l[n + j] * r.v
+            if m:
+                if pending_V is not None:
+                    kg -= l[n:] @ pending_V[:m]
+                else:
+                    for j, r in enumerate(pending):
+                        assert r.v is not None
+                        kg -= l[n + j] * r.v
             kg /= d
             v = kg
         return _Rows(x=x.copy(), l=l, d=d, v=v)
@@ -458,6 +482,8 @@ class GaussianProcess:
             return np.empty(0)
         if n == 0:
             return np.zeros(p)
+        if self.mean_kind == "baseline":
+            return np.array([float(np.quantile(self._y[:n], self.baseline_quantile))])
         B = self._B[:n]
         A = B.T @ B
         A[np.diag_indices(p)] += 1e-10 * max(1.0, float(np.trace(A)) / p)

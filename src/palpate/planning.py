@@ -1,0 +1,260 @@
+"""Choosing where to palpate next and in which order.
+
+* :func:`select_batch`: the thesis's greedy batch rule. Pick the best candidate, condition
+  the GP's *variance* on a hypothetical measurement there (the mean is unchanged, because
+  the posterior variance depends only on where samples are), pick the next, and so on.
+* :func:`plan_tour`: an open path through the batch from the probe's current position,
+  found with ``fast-tsp`` (exact up to 20 nodes).
+* :func:`raster_path`, :func:`sample_path`: a continuous raster and points along a path at
+  a fixed spacing, for sliding palpation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from palpate.acquisition import Acquisition
+from palpate.errors import ConfigError, NumericalFailure
+from palpate.geometry import Workspace, as_points
+from palpate.gp.model import Fantasy, GaussianProcess
+
+__all__ = [
+    "Batch",
+    "Tour",
+    "select_batch",
+    "plan_tour",
+    "nearest_neighbour_tour",
+    "path_length",
+    "raster_path",
+    "sample_path",
+    "safe_argmax",
+]
+
+F64 = NDArray[np.float64]
+
+
+def safe_argmax(scores: F64, allowed: NDArray[np.bool_] | None = None) -> int:
+    """Index of the largest finite score among ``allowed`` entries.
+
+    Never returns the index of a NaN (``np.argmax`` does: ``argmax([1, nan, 3]) == 1``);
+    raises ``NumericalFailure`` when no finite allowed score exists.
+    """
+    s = np.where(np.isfinite(scores), scores, -np.inf)
+    if allowed is not None:
+        s = np.where(allowed, s, -np.inf)
+    i = int(np.argmax(s))
+    if not np.isfinite(s[i]):
+        raise NumericalFailure("no candidate has a finite acquisition score: refusing to choose a target")
+    return i
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A batch of candidates chosen in greedy order.
+
+    ``points`` (k, 2) metres, ``indices`` (k,) into the candidate grid, ``fantasy`` the
+    variance-only conditioning on them (reused when they are measured).
+    """
+
+    points: F64
+    indices: NDArray[np.intp]
+    fantasy: Fantasy | None
+
+
+def select_batch(
+    gp: GaussianProcess,
+    acquisition: Acquisition,
+    level: float,
+    size: int,
+    *,
+    allowed: NDArray[np.bool_] | None = None,
+    score_fn: Callable[[F64, F64], F64] | None = None,
+) -> Batch:
+    """Greedy batch of ``size`` distinct grid candidates with variance-only updates.
+
+    ``allowed`` (N,) masks candidates that may be chosen (e.g. not chosen before).
+    ``score_fn(mu, sigma)`` overrides ``acquisition`` when given. Raises ``ConfigError``
+    when ``size`` exceeds the number of allowed candidates.
+    """
+    if gp.grid is None:
+        raise ConfigError("select_batch needs a GP with a candidate grid")
+    N = gp.n_grid
+    if not (isinstance(size, int | np.integer) and size >= 1):
+        raise ConfigError(f"batch size must be an integer >= 1; got {size!r}")
+    mask = np.ones(N, dtype=bool) if allowed is None else allowed.copy()
+    if size > int(mask.sum()):
+        raise ConfigError(f"batch size {size} exceeds the {int(mask.sum())} candidates that may still be chosen")
+    mu = gp.grid_mean
+    scale = gp.scale
+    fantasy = gp.fantasy()
+    chosen: list[int] = []
+    for _ in range(size):
+        sigma = np.sqrt(fantasy.variance)
+        scores = score_fn(mu, sigma) if score_fn else acquisition(mu, sigma, level=level, scale=scale)
+        i = safe_argmax(scores, mask)
+        chosen.append(i)
+        mask[i] = False
+        fantasy.add(gp.grid[i])  # type: ignore[index]
+    idx = np.asarray(chosen, dtype=np.intp)
+    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=fantasy)  # type: ignore[index]
+
+
+def path_length(points: ArrayLike, *, start: ArrayLike | None = None) -> float:
+    """Length, metres, of the polyline through ``points`` (m, 2), from ``start`` if given."""
+    p = as_points(points)
+    if start is not None:
+        p = np.vstack([as_points(start, name="start"), p])
+    if len(p) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+@dataclass(frozen=True)
+class Tour:
+    """An ordered visit of a batch: ``order`` (k,) indexes the batch, ``points`` (k, 2)
+    are in visiting order, ``length`` is metres from ``start`` through every point."""
+
+    order: NDArray[np.intp]
+    points: F64
+    start: F64 | None
+    length: float
+
+
+def _int_matrix(nodes: F64) -> tuple[NDArray[np.int64], float]:
+    d = np.linalg.norm(nodes[:, None, :] - nodes[None, :, :], axis=2)
+    dmax = float(d.max())
+    unit = dmax / 30000.0 if dmax > 0 else 1.0
+    return np.rint(d / unit).astype(np.int64), unit
+
+
+def plan_tour(points: ArrayLike, *, start: ArrayLike | None = None, time_budget: float = 0.1) -> Tour:
+    """Shortest open path visiting every point once, starting at ``start`` if given.
+
+    Uses ``fast_tsp.find_tour`` (exact for <= 20 nodes) on integer distances scaled so
+    the largest is 30,000 (resolution: the largest distance / 30,000). An open path from
+    ``start`` is a cycle through a dummy node at distance 0 from ``start`` and
+    ``max + 1`` from every other node: each cycle then pays that constant once when the
+    dummy sits next to ``start`` and twice otherwise, and the saving from any other
+    placement is at most ``max``, so the optimum starts at ``start``.
+    """
+    import fast_tsp
+
+    p = as_points(points)
+    k = len(p)
+    s = None if start is None else as_points(start, name="start")[0]
+    if k == 0:
+        return Tour(np.empty(0, dtype=np.intp), p, s, 0.0)
+    if k == 1:
+        return Tour(np.zeros(1, dtype=np.intp), p.copy(), s, path_length(p, start=s))
+    if s is None:
+        nodes = p
+        D, _ = _int_matrix(nodes)
+        dummy_first = True
+    else:
+        nodes = np.vstack([s[None, :], p])
+        D, _ = _int_matrix(nodes)
+        dummy_first = False
+    n = len(nodes)
+    big = int(D.max()) + 1
+    M = np.zeros((n + 1, n + 1), dtype=np.int64)
+    M[:n, :n] = D
+    if dummy_first:
+        # Free open path: dummy at 0 from everyone.
+        pass
+    else:
+        M[n, 1:n] = big
+        M[1:n, n] = big
+    if n + 1 <= 20:
+        cyc = fast_tsp.find_tour(M.tolist(), time_budget)
+    else:
+        cyc = fast_tsp.find_tour(M.tolist(), time_budget, stop_when_converged=True)
+    cyc = list(cyc)
+    j = cyc.index(n)
+    seq = cyc[j + 1 :] + cyc[:j]  # the cycle opened at the dummy
+    if not dummy_first:
+        if seq[0] != 0:
+            seq = seq[::-1]
+        if seq[0] != 0:  # cannot happen for a correct solver; fall back to safety
+            seq = [0] + [i for i in seq if i != 0]
+        order = np.asarray([i - 1 for i in seq[1:]], dtype=np.intp)
+    else:
+        order = np.asarray(seq, dtype=np.intp)
+    pts = p[order]
+    return Tour(order, pts, s, path_length(pts, start=s))
+
+
+def nearest_neighbour_tour(points: ArrayLike, *, start: ArrayLike | None = None) -> Tour:
+    """Greedy nearest-neighbour open path (the baseline a tour must beat)."""
+    p = as_points(points)
+    s = None if start is None else as_points(start, name="start")[0]
+    left = list(range(len(p)))
+    cur = s if s is not None else (p[0] if len(p) else None)
+    order: list[int] = []
+    if s is None and left:
+        order.append(left.pop(0))
+    while left:
+        assert cur is not None
+        here = p[order[-1]] if order else cur
+        dists = np.linalg.norm(p[left] - here, axis=1)
+        order.append(left.pop(int(np.argmin(dists))))
+    o = np.asarray(order, dtype=np.intp)
+    return Tour(o, p[o], s, path_length(p[o], start=s))
+
+
+def raster_path(workspace: Workspace, *, row_spacing: float = 2e-3, margin: float = 0.0, axis: str = "x") -> F64:
+    """Boustrophedon waypoints (m, 2) covering the workspace with rows ``row_spacing`` apart.
+
+    Rows run along ``axis`` ("x" or "y"), alternating direction, ``margin`` metres inside
+    the border.
+    """
+    if not (row_spacing > 0 and math.isfinite(row_spacing)):
+        raise ConfigError(f"row_spacing must be > 0 metres; got {row_spacing!r}")
+    x0, y0, x1, y1 = workspace.bounds
+    x0, y0, x1, y1 = x0 + margin, y0 + margin, x1 - margin, y1 - margin
+    if x1 <= x0 or y1 <= y0:
+        raise ConfigError(f"margin {margin} m leaves no area inside the workspace")
+    if axis == "x":
+        n_rows = int(math.floor((y1 - y0) / row_spacing + 1e-9)) + 1
+        ys = y0 + row_spacing * np.arange(n_rows)
+        pts = []
+        for i, y in enumerate(ys):
+            a, b = (x0, x1) if i % 2 == 0 else (x1, x0)
+            pts += [(a, y), (b, y)]
+    elif axis == "y":
+        n_rows = int(math.floor((x1 - x0) / row_spacing + 1e-9)) + 1
+        xs = x0 + row_spacing * np.arange(n_rows)
+        pts = []
+        for i, x in enumerate(xs):
+            a, b = (y0, y1) if i % 2 == 0 else (y1, y0)
+            pts += [(x, a), (x, b)]
+    else:
+        raise ConfigError(f"axis must be 'x' or 'y'; got {axis!r}")
+    return np.asarray(pts, dtype=np.float64)
+
+
+def sample_path(waypoints: ArrayLike, spacing: float, *, include_start: bool = True) -> F64:
+    """Points (m, 2) every ``spacing`` metres along the polyline ``waypoints`` (k, 2).
+
+    The last waypoint is always included; a zero-length segment adds nothing.
+    """
+    w = as_points(waypoints, name="waypoints")
+    if not (spacing > 0 and math.isfinite(spacing)):
+        raise ConfigError(f"spacing must be > 0 metres; got {spacing!r}")
+    if len(w) == 0:
+        return np.empty((0, 2))
+    seg = np.linalg.norm(np.diff(w, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = float(cum[-1])
+    if total == 0:
+        return w[:1].copy() if include_start else np.empty((0, 2))
+    s = np.arange(0.0 if include_start else spacing, total, spacing)
+    if len(s) == 0 or total - s[-1] > 1e-12:
+        s = np.append(s, total)
+    i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    frac = np.where(seg[i] > 0, (s - cum[i]) / np.where(seg[i] > 0, seg[i], 1.0), 0.0)
+    return w[i] + frac[:, None] * (w[i + 1] - w[i])

@@ -1,0 +1,389 @@
+"""Gaussian Process Adaptive Sampling as an ask/tell loop.
+
+``Session.ask()`` returns the next batch of surface points in visiting order (a tour from
+the probe's current position); the caller measures them (a simulator, a robot, a replay)
+and ``Session.tell(points, values)``s the readings, which may include any number of
+extra along-path samples. The slow step belongs to the caller, and the session's state
+is its configuration plus the ordered list of what it was told, so replaying those tells
+into a new session reproduces it exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from shapely.geometry.base import BaseGeometry
+
+from palpate.acquisition import ACQUISITIONS, Acquisition, make_acquisition
+from palpate.boundary import BoundaryMetrics, evaluate, implicit_level, region
+from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
+from palpate.geometry import Shape, Workspace, as_points
+from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
+from palpate.planning import Batch, Tour, plan_tour, select_batch
+
+__all__ = ["SessionConfig", "Session", "Plan", "LevelRule", "ImplicitLevel", "KnownLevel"]
+
+F64 = NDArray[np.float64]
+
+
+class LevelRule(Protocol):
+    """Chooses the boundary level ``h`` from a session's current state."""
+
+    name: str
+
+    def __call__(self, session: Session) -> float: ...
+
+
+@dataclass(frozen=True)
+class ImplicitLevel:
+    """The thesis's level: ``min mu + alpha (max mu - min mu)`` over the grid."""
+
+    alpha: float = 0.5
+    name: str = "implicit"
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.alpha < 1.0):
+            raise ConfigError(f"alpha must be in (0, 1); got {self.alpha!r}")
+
+    def __call__(self, session: Session) -> float:
+        return implicit_level(session.mean_for_level(), self.alpha)
+
+
+@dataclass(frozen=True)
+class KnownLevel:
+    """A level given by the user (a calibrated probe), in measurement units."""
+
+    value: float
+    name: str = "known"
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.value):
+            raise ConfigError(f"known level must be finite; got {self.value!r}")
+
+    def __call__(self, session: Session) -> float:
+        return float(self.value)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Everything that defines an adaptive palpation session (JSON-serialisable).
+
+    Defaults are the thesis's simulation protocol (section 3.4): ILS-UCB, gamma = 0.5,
+    alpha = 0.5, 5 random initial points, 10 iterations of batch 10.
+
+    ``noise_std`` in ``hyper`` is a fraction of the observed range; set it to the
+    probe's characterised noise when it is known. ``mean="zero"`` is the thesis's GP
+    (GPy's default zero prior mean): unexplored tissue reverts to the healthy baseline
+    when readings are given relative to it (the simulator's ``y_min = 0``); for raw
+    readings use ``mean="baseline"`` (a low quantile of the data) or subtract the
+    healthy reading first.
+    """
+
+    algorithm: str = "ils-ucb"
+    gamma: float = 0.5
+    alpha: float = 0.5
+    batch_size: int = 10
+    n_initial: int = 5
+    initial: Literal["random", "grid"] = "random"
+    iterations: int = 10
+    hyper: GPHyperparameters = field(default_factory=GPHyperparameters)
+    mean: MeanBasis = "zero"
+    level: str = "implicit"
+    known_level: float | None = None
+    fit_hyperparameters: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ACQUISITIONS:
+            raise ConfigError(f"algorithm must be one of {', '.join(ACQUISITIONS)}; got {self.algorithm!r}")
+        if not (0.0 <= self.gamma <= 1.0):
+            raise ConfigError(f"gamma must be in [0, 1]; got {self.gamma!r}")
+        if not (0.0 < self.alpha < 1.0):
+            raise ConfigError(f"alpha must be in (0, 1); got {self.alpha!r}")
+        for name in ("batch_size", "n_initial"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ConfigError(f"{name} must be an integer >= 1; got {v!r}")
+        if not (isinstance(self.iterations, int) and self.iterations >= 0):
+            raise ConfigError(f"iterations must be an integer >= 0; got {self.iterations!r}")
+        if self.initial not in ("random", "grid"):
+            raise ConfigError(f"initial must be 'random' or 'grid'; got {self.initial!r}")
+        if self.level not in ("implicit", "known"):
+            raise ConfigError(f"level must be 'implicit' or 'known'; got {self.level!r}")
+        if self.level == "known" and self.known_level is None:
+            raise ConfigError("level='known' needs known_level")
+        if not isinstance(self.seed, int):
+            raise ConfigError(f"seed must be an integer; got {self.seed!r}")
+        if not isinstance(self.hyper, GPHyperparameters):
+            raise ConfigError(f"hyper must be GPHyperparameters; got {type(self.hyper).__name__}")
+
+    def acquisition(self) -> Acquisition:
+        return make_acquisition(self.algorithm, gamma=self.gamma)
+
+    def level_rule(self) -> LevelRule:
+        if self.level == "known":
+            assert self.known_level is not None
+            return KnownLevel(self.known_level)
+        return ImplicitLevel(self.alpha)
+
+    @property
+    def total_measurements(self) -> int:
+        return self.n_initial + self.iterations * self.batch_size
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        hl = d["hyper"]["lengthscale"]
+        d["hyper"]["lengthscale"] = list(hl) if isinstance(hl, tuple) else hl
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SessionConfig:
+        d = dict(d)
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown session config key(s): {', '.join(sorted(unknown))}; expected a subset of {', '.join(sorted(known))}")
+        if "hyper" in d and isinstance(d["hyper"], dict):
+            h = dict(d["hyper"])
+            if isinstance(h.get("lengthscale"), list):
+                h["lengthscale"] = tuple(h["lengthscale"])
+            d["hyper"] = GPHyperparameters(**h)
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What ``ask()`` returns: the points to measure, in visiting order.
+
+    ``points`` (k, 2) metres; ``tour_length`` metres from ``start``; ``iteration`` is 0 for
+    the initial design and 1.. for adaptive batches; ``kind`` is ``"initial"`` or
+    ``"adaptive"``; ``level`` the boundary level the batch was chosen for.
+    """
+
+    points: F64
+    tour_length: float
+    iteration: int
+    kind: str
+    start: F64 | None
+    level: float | None = None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+@dataclass
+class _Pending:
+    plan: Plan
+    batch: Batch | None
+
+
+class Session:
+    """An adaptive palpation session over ``workspace`` (see the module docstring).
+
+    Parameters
+    ----------
+    workspace:
+        The search region; its grid holds the candidates.
+    config:
+        :class:`SessionConfig`.
+    start:
+        The probe's position (2,), metres, before the first tour; defaults to the
+        workspace's lower-left corner.
+    level_rule, acquisition:
+        Override the config's level rule or acquisition (for methods beyond the thesis).
+    """
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        config: SessionConfig | None = None,
+        *,
+        start: ArrayLike | None = None,
+        level_rule: LevelRule | None = None,
+        acquisition: Acquisition | None = None,
+        gp: GaussianProcess | None = None,
+    ) -> None:
+        self.workspace = workspace
+        self.config = config or SessionConfig()
+        if self.config.batch_size > workspace.nx * workspace.ny:
+            raise ConfigError(
+                f"batch_size {self.config.batch_size} is larger than the {workspace.nx * workspace.ny} grid candidates"
+            )
+        if self.config.n_initial > workspace.nx * workspace.ny:
+            raise ConfigError(f"n_initial {self.config.n_initial} is larger than the grid")
+        self.gp = gp or GaussianProcess(
+            self.config.hyper, grid=workspace.grid, mean=self.config.mean, bounds=workspace.bounds
+        )
+        self.acquisition = acquisition or self.config.acquisition()
+        self.level_rule = level_rule or self.config.level_rule()
+        self.iteration = 0
+        self.position: F64 = (
+            np.array(workspace.origin, dtype=np.float64) if start is None else as_points(start, name="start")[0]
+        )
+        self._chosen = np.zeros(workspace.nx * workspace.ny, dtype=bool)
+        self._pending: _Pending | None = None
+        self.history: list[dict[str, Any]] = []
+        self.path_length = 0.0
+        self._rng = np.random.default_rng(np.random.SeedSequence([self.config.seed, 1]))
+
+    # --- state ---------------------------------------------------------------------
+    @property
+    def n_measurements(self) -> int:
+        return self.gp.n
+
+    @property
+    def done(self) -> bool:
+        """True once the initial design and ``config.iterations`` batches were told."""
+        return self.iteration > self.config.iterations
+
+    def mean_for_level(self) -> F64:
+        """The grid mean the level and region are taken from (hook for detrended models)."""
+        return self.gp.grid_mean
+
+    def level(self) -> float:
+        """Current boundary level ``h`` (raises ``NoContrastError`` without contrast)."""
+        if self.gp.n == 0:
+            raise NoContrastError("no measurements yet: boundary not estimated")
+        return self.level_rule(self)
+
+    def region(self) -> BaseGeometry:
+        """The current estimate ``{mu > h}`` as shapely polygons."""
+        return region(self.mean_for_level(), self.workspace, self.level())
+
+    def metrics(self, truth: Shape) -> BoundaryMetrics:
+        """Boundary error against a known tumor."""
+        return evaluate(self.region(), truth, self.workspace)
+
+    # --- ask / tell ------------------------------------------------------------------
+    def ask(self, *, start: ArrayLike | None = None) -> Plan:
+        """The next points to measure, in visiting order (idempotent until ``tell``).
+
+        ``start`` (2,) overrides the probe's position the tour starts from.
+        """
+        if self._pending is not None and start is None:
+            return self._pending.plan
+        if self.done:
+            raise ConfigError(f"the session is complete ({self.config.iterations} iterations); nothing to ask")
+        s = self.position if start is None else as_points(start, name="start")[0]
+        batch: Batch | None
+        lvl: float | None = None
+        if self.iteration == 0 and self.gp.n == 0:
+            pts, idx = self._initial_design()
+            batch = Batch(points=pts, indices=idx, fantasy=None)
+            kind = "initial"
+        else:
+            lvl = self._level_or_none()
+            allowed = ~self._chosen
+            if self.config.batch_size > int(allowed.sum()):
+                raise ConfigError("no candidates left to choose")
+            # Without contrast the level is undefined: explore (EVR) until there is one.
+            acq = self.acquisition if lvl is not None else make_acquisition("evr")
+            batch = select_batch(self.gp, acq, lvl if lvl is not None else 0.0, self.config.batch_size, allowed=allowed)
+            kind = "adaptive" if self.iteration > 0 else "initial"
+        tour: Tour = plan_tour(batch.points, start=s)
+        plan = Plan(points=tour.points, tour_length=tour.length, iteration=self.iteration, kind=kind, start=s, level=lvl)
+        self._pending = _Pending(plan, batch)
+        return plan
+
+    def _level_or_none(self) -> float | None:
+        try:
+            return self.level()
+        except NoContrastError:
+            return None
+
+    def _initial_design(self) -> tuple[F64, NDArray[np.intp]]:
+        grid = self.workspace.grid
+        k = self.config.n_initial
+        if self.config.initial == "random":
+            idx = self._rng.choice(len(grid), size=k, replace=False)
+        else:
+            nxs = max(1, round(math.sqrt(k * self.workspace.width / self.workspace.height)))
+            nys = max(1, math.ceil(k / nxs))
+            gx = np.linspace(0, self.workspace.nx - 1, nxs + 2)[1:-1].round().astype(int)
+            gy = np.linspace(0, self.workspace.ny - 1, nys + 2)[1:-1].round().astype(int)
+            idx = np.array([iy * self.workspace.nx + ix for iy in gy for ix in gx])[:k]
+        idx = np.asarray(idx, dtype=np.intp)
+        return np.asarray(grid[idx]), idx
+
+    def tell(self, points: ArrayLike, values: ArrayLike, *, position: ArrayLike | None = None) -> None:
+        """Give the session measurements ``values`` (m,) at ``points`` (m, 2) metres.
+
+        The points of the pending plan, plus any along-path samples, may be told in one
+        call or several; the plan counts as done once all its points were told. Rejected
+        input (NaN, Inf, wrong shapes, points outside the workspace) raises
+        ``DataError``/``GeometryError`` and leaves the session unchanged. ``position`` is
+        the probe's position after measuring (defaults to the last point told).
+        """
+        try:
+            P = as_points(points)
+        except GeometryError as exc:
+            raise DataError(str(exc)) from exc
+        v = np.asarray(values, dtype=np.float64).reshape(-1)
+        if len(v) != len(P):
+            raise DataError(f"tell got {len(P)} points but {len(v)} values")
+        if len(P) == 0:
+            raise DataError("tell got no measurements")
+        bad = ~np.isfinite(v)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise DataError(f"measurement {i} at {P[i].tolist()} is {v[i]!r}; values must be finite (nothing was told)")
+        inside = self.workspace.contains(P, tol=1e-9)
+        if not inside.all():
+            i = int(np.argmin(inside))
+            raise DataError(f"point {i} {P[i].tolist()} m lies outside the workspace {self.workspace.bounds}")
+        pend = self._pending
+        fantasy = None
+        if pend is not None and pend.batch is not None and pend.batch.fantasy is not None and len(P) == len(pend.plan.points):
+            fantasy = pend.batch.fantasy
+        self.gp.add(P, v, fantasy=fantasy)
+        if self.config.fit_hyperparameters and self.gp.n >= 20:
+            self.gp.fit_hyperparameters(rng=self.config.seed + self.iteration)
+        # Which planned points are now covered?
+        if pend is not None:
+            told = {p.tobytes() for p in P}
+            remaining = [q for q in pend.plan.points if q.tobytes() not in told]
+            if pend.batch is not None:
+                self._chosen[pend.batch.indices] = True
+            if not remaining:
+                self.history.append(
+                    {
+                        "iteration": pend.plan.iteration,
+                        "kind": pend.plan.kind,
+                        "n_planned": len(pend.plan.points),
+                        "tour_length": pend.plan.tour_length,
+                        "level": pend.plan.level,
+                        "n_measurements": self.gp.n,
+                    }
+                )
+                self.path_length += pend.plan.tour_length
+                self.iteration += 1
+                self._pending = None
+            else:
+                # Partial: keep the rest pending but drop the now-stale fantasy.
+                rest = np.array(remaining)
+                self._pending = _Pending(
+                    Plan(rest, pend.plan.tour_length, pend.plan.iteration, pend.plan.kind, pend.plan.start, pend.plan.level),
+                    None,
+                )
+        self.position = P[-1].copy() if position is None else as_points(position, name="position")[0]
+
+    def warn_if_flat(self) -> None:
+        try:
+            self.level()
+        except NoContrastError as exc:
+            warnings.warn(str(exc), stacklevel=2)
+
+    def state(self) -> dict[str, Any]:
+        """A JSON-friendly summary of the session's progress."""
+        return {
+            "iteration": self.iteration,
+            "n_measurements": self.gp.n,
+            "path_length_m": self.path_length,
+            "done": self.done,
+            "config": self.config.to_dict(),
+        }
