@@ -95,8 +95,8 @@ def plot_session(
     fig, axes = plt.subplots(1, 2, figsize=(12, 3.9), constrained_layout=True)
     mu = session.mean_for_level()
     plot_map(axes[0], ws, mu, title="stiffness mean and samples", colorbar_label="mean")
-    X = session.gp.X
-    axes[0].plot(X[:, 0] * 1e3, X[:, 1] * 1e3, "-", color="w", lw=0.4, alpha=0.6)
+    X = session.visited
+    axes[0].plot(X[:, 0] * 1e3, X[:, 1] * 1e3, "-", color="w", lw=0.4, alpha=0.5, label="probe path")
     axes[0].plot(X[:, 0] * 1e3, X[:, 1] * 1e3, ".", color="k", ms=3, label=f"{len(X)} samples")
     try:
         est = session.region()

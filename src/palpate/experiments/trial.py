@@ -98,10 +98,12 @@ class TrialSpec:
     lengthscale: float = 2.5e-3
     slope: float = 1400.0
     record: bool = False
+    kernel: str = "matern32"
+    method: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def session_config(self) -> SessionConfig:
-        hyper = GPHyperparameters(lengthscale=self.lengthscale, noise_std=gp_noise_for(self.noise))
+        hyper = GPHyperparameters(lengthscale=self.lengthscale, noise_std=gp_noise_for(self.noise), kernel=self.kernel)
         return SessionConfig(
             algorithm=self.algorithm,
             gamma=self.gamma,

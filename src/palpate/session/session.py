@@ -228,6 +228,7 @@ class Session:
         self._chosen = np.zeros(workspace.nx * workspace.ny, dtype=bool)
         self._pending: _Pending | None = None
         self.history: list[dict[str, Any]] = []
+        self._visited: list[F64] = []
         self.path_length = 0.0
         self._rng = np.random.default_rng(np.random.SeedSequence([self.config.seed, 1]))
 
@@ -240,6 +241,11 @@ class Session:
     def done(self) -> bool:
         """True once the initial design and ``config.iterations`` batches were told."""
         return self.iteration > self.config.iterations
+
+    @property
+    def visited(self) -> F64:
+        """Every told point (m, 2), metres, in the order it was told (the probe's path)."""
+        return np.vstack(self._visited) if self._visited else np.empty((0, 2))
 
     def mean_for_level(self) -> F64:
         """The grid mean the level and region are taken from (hook for detrended models)."""
@@ -341,6 +347,7 @@ class Session:
         if pend is not None and pend.batch is not None and pend.batch.fantasy is not None and len(P) == len(pend.plan.points):
             fantasy = pend.batch.fantasy
         self.gp.add(P, v, fantasy=fantasy)
+        self._visited.append(P.copy())
         if self.config.fit_hyperparameters and self.gp.n >= 20:
             self.gp.fit_hyperparameters(rng=self.config.seed + self.iteration)
         # Which planned points are now covered?

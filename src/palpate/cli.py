@@ -1,0 +1,361 @@
+"""The ``palpate`` command line: demo, simulate, table31, convergence (and more groups)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import click
+
+from palpate.errors import PalpateError
+
+__all__ = ["main"]
+
+DEFAULT_OUT = "palpate-out"
+
+
+class _Fail(click.ClickException):
+    exit_code = 2
+
+
+@contextmanager
+def _errors() -> Iterator[None]:
+    """Turn palpate's errors into a one-line message and exit status 2."""
+    try:
+        yield
+    except PalpateError as exc:
+        raise _Fail(str(exc)) from exc
+
+
+def _console() -> Any:
+    from rich.console import Console
+
+    return Console(stderr=False, highlight=False, soft_wrap=True)
+
+
+def _progress(console: Any) -> Any:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+        disable=not console.is_terminal and not _force_progress(),
+    )
+
+
+def _force_progress() -> bool:
+    import os
+
+    return os.environ.get("PALPATE_PROGRESS", "") == "1"
+
+
+def _limit_blas() -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="palpate")
+def main() -> None:
+    """palpate: autonomous robotic palpation and tumor-boundary localization.
+
+    Start with `palpate demo`. Every result printed carries the seed that reproduces it.
+    """
+
+
+# --- shared options -------------------------------------------------------------------
+def _session_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    opts = [
+        click.option("--algorithm", "-a", default="ils-ucb", show_default=True,
+                     type=click.Choice(["evr", "ucb", "ils-ucb", "misclassification", "straddle", "lse"]),
+                     help="Acquisition function."),
+        click.option("--noise", default=0.01, show_default=True, type=float, help="Noise std, fraction of the stiffness range (eq. 3.4)."),
+        click.option("--bias", default=0.0, show_default=True, type=float, help="Linear bias constant beta, fraction of the range."),
+        click.option("--seed", default=0, show_default=True, type=int, help="Seed of the initial design and the noise."),
+        click.option("--iterations", default=10, show_default=True, type=click.IntRange(0), help="Adaptive batches after the initial design."),
+        click.option("--batch-size", default=10, show_default=True, type=click.IntRange(1), help="Points per batch."),
+        click.option("--n-initial", default=5, show_default=True, type=click.IntRange(1), help="Random initial measurements."),
+        click.option("--gamma", default=0.5, show_default=True, type=click.FloatRange(0, 1), help="UCB / ILS-UCB trade-off."),
+        click.option("--alpha", default=0.5, show_default=True, type=click.FloatRange(0, 1, min_open=True, max_open=True), help="Level as a fraction between min and max of the mean."),
+        click.option("--lengthscale", default=2.5, show_default=True, type=float, help="GP lengthscale, mm."),
+        click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]), help="GP kernel."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def _run_and_report(
+    *,
+    tumor_arg: str,
+    width_mm: float | None,
+    height_mm: float | None,
+    units: str,
+    algorithm: str,
+    noise: float,
+    bias: float,
+    seed: int,
+    iterations: int,
+    batch_size: int,
+    n_initial: int,
+    gamma: float,
+    alpha: float,
+    lengthscale: float,
+    kernel: str,
+    figure: Path | None,
+    as_json: bool,
+    title: str,
+) -> None:
+    import numpy as np
+
+    from palpate.experiments.trial import TrialSpec, run_session
+    from palpate.session import Session
+    from palpate.tissue import SigmoidTissue
+
+    _limit_blas()
+    console = _console()
+    workspace, shape = _resolve_tumor(tumor_arg, width_mm, height_mm, units)
+    spec = TrialSpec(
+        tumor=shape.name, algorithm=algorithm, noise=noise, bias=bias, seed=seed, iterations=iterations,
+        batch_size=batch_size, n_initial=n_initial, gamma=gamma, alpha=alpha, lengthscale=lengthscale * 1e-3, kernel=kernel,
+    )
+    tissue = SigmoidTissue(shape, workspace, noise=noise, bias=bias)
+    session = Session(workspace, spec.session_config())
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
+    history: list[dict[str, Any]] = []
+    if not as_json:
+        console.print(
+            f"[bold]{title}[/bold]: {shape.name} tumor ({shape.area * 1e4:.2f} cm²) in a "
+            f"{workspace.width * 1e3:g} x {workspace.height * 1e3:g} mm region, {algorithm}, "
+            f"noise {noise * 100:g} %, bias {bias * 100:g} %, seed {seed}"
+        )
+    with _progress(console) as progress:
+        task = progress.add_task("palpating", total=iterations + 1)
+
+        def report(s: Session, m: Any) -> None:
+            err = m.error_percent if m is not None else float("nan")
+            history.append({"iteration": s.iteration - 1, "n_measurements": s.n_measurements, "error_percent": err,
+                            "path_length_mm": s.path_length * 1e3})
+            if not as_json:
+                progress.console.print(
+                    f"  iteration {s.iteration - 1:2d}: {s.n_measurements:4d} measurements, "
+                    f"boundary error {err:7.3f} % of the search area, path {s.path_length * 1e3:7.1f} mm"
+                )
+            progress.advance(task)
+
+        run_session(session, tissue, rng, truth=shape, on_iteration=report)
+    metrics = session.metrics(shape)
+    out: dict[str, Any] = {
+        "tumor": shape.name, "algorithm": algorithm, "noise": noise, "bias": bias, "seed": seed,
+        "n_measurements": session.n_measurements, "path_length_mm": session.path_length * 1e3,
+        "metrics": metrics.to_dict(), "history": history,
+    }
+    if figure is not None:
+        from palpate.plots import plot_session
+
+        path = plot_session(session, figure, truth=shape,
+                            title=f"{algorithm} on the {shape.name}: error {metrics.error_percent:.3f} % (seed {seed})")
+        out["figure"] = str(path)
+    if as_json:
+        click.echo(json.dumps(out, indent=2, default=_json_default))
+        return
+    console.print(
+        f"[bold green]boundary error {metrics.error_percent:.3f} % of the search area[/bold green] "
+        f"({metrics.error_mm2:.1f} mm²), sensitivity {metrics.sensitivity:.3f}, specificity {metrics.specificity:.4f}, "
+        f"Hausdorff {metrics.hausdorff_mm:.2f} mm; {session.n_measurements} measurements, "
+        f"tour length {session.path_length * 1e3:.0f} mm; seed {seed}"
+    )
+    if figure is not None:
+        console.print(f"figure: {out['figure']}")
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+
+
+def _resolve_tumor(arg: str, width_mm: float | None, height_mm: float | None, units: str) -> tuple[Any, Any]:
+    """Workspace and tumor Shape from a thesis name or a file (WKT, GeoJSON, mask image)."""
+    from palpate.errors import ConfigError, GeometryError
+    from palpate.experiments.trial import thesis_tumor
+    from palpate.geometry import Shape, Workspace
+
+    scale = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}[units]
+    if arg in ("disk", "horseshoe"):
+        ws = Workspace((width_mm or 50.0) * 1e-3, (height_mm or 25.0) * 1e-3)
+        return ws, thesis_tumor(arg, ws)
+    if arg == "ellipse":
+        ws = Workspace((width_mm or 50.0) * 1e-3, (height_mm or 25.0) * 1e-3)
+        x0, y0, x1, y1 = ws.bounds
+        return ws, Shape.ellipse(((x0 + x1) / 2, (y0 + y1) / 2), (8e-3, 4.5e-3), angle_deg=30.0)
+    p = Path(arg)
+    if not p.exists():
+        raise ConfigError(f"--tumor must be disk, horseshoe, ellipse or an existing file (WKT, GeoJSON, PNG mask); got {arg!r}")
+    suffix = p.suffix.lower()
+    if suffix in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(p) as im:
+                w_px, h_px = im.size
+        except (OSError, UnidentifiedImageError) as exc:
+            raise GeometryError(f"could not read mask image {str(p)!r}: {exc}") from exc
+        long_side = 50.0
+        if width_mm is None and height_mm is None:
+            width_mm = long_side * w_px / max(w_px, h_px)
+            height_mm = long_side * h_px / max(w_px, h_px)
+        elif width_mm is None:
+            assert height_mm is not None
+            width_mm = height_mm * w_px / h_px
+        elif height_mm is None:
+            height_mm = width_mm * h_px / w_px
+        ws = Workspace(width_mm * 1e-3, height_mm * 1e-3)
+        return ws, Shape.from_mask_image(p, ws)
+    text = p.read_text()
+    shape = Shape.from_geojson(text, name=p.stem, scale=scale) if suffix in (".json", ".geojson") else Shape.from_wkt(text, name=p.stem, scale=scale)
+    if width_mm is None or height_mm is None:
+        x0, y0, x1, y1 = shape.geometry.bounds
+        raise ConfigError(
+            f"a tumor from {p.name} needs the workspace: give --width and --height in mm "
+            f"(the shape spans x {x0 * 1e3:.1f}..{x1 * 1e3:.1f} mm, y {y0 * 1e3:.1f}..{y1 * 1e3:.1f} mm; the workspace starts at 0, 0)"
+        )
+    ws = Workspace(width_mm * 1e-3, height_mm * 1e-3)
+    return ws, shape
+
+
+@main.command()
+@click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Directory for the figure.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the run.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def demo(out_dir: Path, seed: int, as_json: bool) -> None:
+    """One simulated ILS-UCB session on the thesis's horseshoe (1 % noise).
+
+    Prints the boundary error after every iteration and writes a figure of the stiffness
+    mean with the samples, the estimated and true boundaries, and the sigma map.
+    """
+    with _errors():
+        _run_and_report(
+            tumor_arg="horseshoe", width_mm=None, height_mm=None, units="mm", algorithm="ils-ucb", noise=0.01, bias=0.0,
+            seed=seed, iterations=10, batch_size=10, n_initial=5, gamma=0.5, alpha=0.5, lengthscale=2.5, kernel="matern32",
+            figure=out_dir / "demo.png", as_json=as_json, title="palpate demo",
+        )
+
+
+@main.command()
+@click.option("--tumor", default="horseshoe", show_default=True,
+              help="disk | horseshoe | ellipse | a file: WKT (.wkt), GeoJSON (.json/.geojson) or a top-view mask image (.png).")
+@click.option("--width", "width_mm", type=float, default=None, help="Workspace width along x, mm (default 50, or from the image).")
+@click.option("--height", "height_mm", type=float, default=None, help="Workspace height along y, mm (default 25, or from the image).")
+@click.option("--units", default="mm", show_default=True, type=click.Choice(["mm", "cm", "m"]), help="Units of a WKT/GeoJSON file.")
+@_session_options
+@click.option("--figure", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write a figure (PNG/PDF/SVG).")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def simulate(tumor: str, width_mm: float | None, height_mm: float | None, units: str, figure: Path | None, as_json: bool, **kw: Any) -> None:
+    """One simulated palpation session (thesis eq. 3.4 tissue)."""
+    with _errors():
+        if kw["noise"] < 0:
+            raise _Fail(f"--noise is a standard deviation and must be >= 0; got {kw['noise']}")
+        _run_and_report(tumor_arg=tumor, width_mm=width_mm, height_mm=height_mm, units=units, figure=figure,
+                        as_json=as_json, title="palpate simulate", **kw)
+
+
+@main.command()
+@click.option("--trials", default=5, show_default=True, type=click.IntRange(1), help="Trials per cell.")
+@click.option("--jobs", default=2, show_default=True, type=click.IntRange(1), help="Worker processes.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Base seed (trial seeds derive from it).")
+@click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Directory for table31.md and table31.csv.")
+@click.option("--lengthscale", default=2.5, show_default=True, type=float, help="GP lengthscale, mm.")
+@click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]))
+def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float, kernel: str) -> None:
+    """Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers."""
+    from palpate.experiments.protocols import ALGORITHMS, TABLE31_ROWS, TUMORS
+    from palpate.experiments.table31 import run_table31
+    from palpate.experiments.trial import TrialSpec
+
+    console = _console()
+    n = len(TABLE31_ROWS) * len(TUMORS) * len(ALGORITHMS) * trials
+    with _errors(), _progress(console) as progress:
+        task = progress.add_task(f"Table 3.1 ({jobs} workers)", total=n)
+        table = run_table31(trials=trials, seed=seed, jobs=jobs, template=TrialSpec(lengthscale=lengthscale * 1e-3, kernel=kernel),
+                            on_result=lambda i, r: progress.advance(task))
+    _print_table31(console, table)
+    md, csv_path = table.write(out_dir)
+    console.print(f"wrote {md} and {csv_path} ({table.seconds:.1f} s, seed {seed})")
+
+
+def _print_table31(console: Any, table: Any) -> None:
+    from rich.table import Table
+
+    from palpate.experiments.protocols import TABLE31_THESIS
+
+    t = Table(title=f"Table 3.1: error, % of search area — palpate mean ± s.e. over {table.trials} trials (thesis)")
+    t.add_column("row")
+    for tu in table.tumors:
+        for m in table.methods:
+            t.add_column(f"{tu}\n{m}", justify="right")
+    for row in table.rows:
+        cells = [row.label]
+        for tu in table.tumors:
+            means = {m: table.mean(row.label, tu, m) for m in table.methods}
+            best = min(means, key=lambda k: means[k])
+            for m in table.methods:
+                th = TABLE31_THESIS.get(row.label, {}).get(tu, {}).get(m)
+                s = f"{means[m]:.3f} ± {table.stderr(row.label, tu, m):.3f}" + (f"\n({th:.3f})" if th is not None else "")
+                cells.append(f"[bold]{s}[/bold]" if m == best else s)
+        t.add_row(*cells)
+    console.print(t)
+    if "ils-ucb" in table.methods:
+        wins, pairs = table.best_counts("ils-ucb")
+        console.print(f"ILS-UCB has the lowest error in {wins} of {pairs} (row, tumor) pairs.")
+
+
+@main.command()
+@click.option("--trials", default=5, show_default=True, type=click.IntRange(1))
+@click.option("--jobs", default=2, show_default=True, type=click.IntRange(1))
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--noise", "noises", multiple=True, type=float, default=(0.01, 0.10), show_default=True, help="Noise levels (one panel each).")
+@click.option("--tumor", default="horseshoe", show_default=True, type=click.Choice(["disk", "horseshoe"]))
+@click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path))
+def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tumor: str, out_dir: Path) -> None:
+    """Reproduce Figure 3.3: error against iteration for the three algorithms."""
+    from palpate.experiments.convergence import run_convergence
+
+    console = _console()
+    with _errors(), _progress(console) as progress:
+        task = progress.add_task("Figure 3.3", total=len(noises) * 3 * trials)
+        res = run_convergence(trials=trials, jobs=jobs, seed=seed, noises=noises, tumor=tumor,
+                              on_result=lambda i, r: progress.advance(task))
+        fig, csv_path = res.write(out_dir)
+    for noise, curves in res.curves.items():
+        finals = ", ".join(f"{m} {sum(c[-1] for c in v) / len(v):.3f} %" for m, v in curves.items())
+        console.print(f"noise {noise * 100:g} %: final error {finals}")
+    console.print(f"wrote {fig} and {csv_path} (seed {seed})")
+
+
+def _register_optional_groups() -> None:
+    """Attach the command groups of the other subsystems."""
+
+
+_register_optional_groups()
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
