@@ -108,7 +108,7 @@ class _Rows:
     """One point's contribution to the factor: L row ``l`` and diagonal ``d``, grid row ``v``."""
 
     x: F64
-    l: F64
+    lrow: F64
     d: float
     v: F64 | None
 
@@ -329,12 +329,12 @@ class GaussianProcess:
             k[:n] = self.kernel(x[None, :], self._X[:n])[0]
         for j, r in enumerate(pending):
             k[n + j] = self.kernel(x[None, :], r.x[None, :])[0, 0]
-        l = np.empty(n + m)
+        lrow = np.empty(n + m)
         if n:
-            l[:n] = solve_triangular(self._L[:n, :n], k[:n], lower=True, check_finite=False)
+            lrow[:n] = solve_triangular(self._L[:n, :n], k[:n], lower=True, check_finite=False)
         for j, r in enumerate(pending):
-            l[n + j] = (k[n + j] - r.l[: n + j] @ l[: n + j]) / r.d
-        d2 = 1.0 + self.jitter_used - float(l @ l)
+            lrow[n + j] = (k[n + j] - r.lrow[: n + j] @ lrow[: n + j]) / r.d
+        d2 = 1.0 + self.jitter_used - float(lrow @ lrow)
         if not d2 > 1e-14:
             raise NumericalFailure(
                 f"Cholesky update failed at point {x.tolist()} (pivot {d2:.3e}); "
@@ -346,17 +346,17 @@ class GaussianProcess:
             kg = self.kernel(x[None, :], self.grid)[0]
             if n:
                 assert self._V is not None
-                kg -= l[:n] @ self._V[:n]
+                kg -= lrow[:n] @ self._V[:n]
             if m:
                 if pending_V is not None:
-                    kg -= l[n:] @ pending_V[:m]
+                    kg -= lrow[n:] @ pending_V[:m]
                 else:
                     for j, r in enumerate(pending):
                         assert r.v is not None
-                        kg -= l[n + j] * r.v
+                        kg -= lrow[n + j] * r.v
             kg /= d
             v = kg
-        return _Rows(x=x.copy(), l=l, d=d, v=v)
+        return _Rows(x=x.copy(), lrow=lrow, d=d, v=v)
 
     def add(self, X: ArrayLike, y: ArrayLike, *, fantasy: Fantasy | None = None) -> GaussianProcess:
         """Condition on observations ``y`` (m,) at ``X`` (m, 2) metres; returns self.
@@ -395,11 +395,11 @@ class GaussianProcess:
             n = self.n
             self._X[n] = r.x
             self._y[n] = yi
-            self._L[n, :n] = r.l
+            self._L[n, :n] = r.lrow
             self._L[n, n] = r.d
             h = _basis(r.x[None, :], self.mean_kind, self._origin, self._span)[0]
-            self._a[n] = (yi - r.l @ self._a[:n]) / r.d
-            self._B[n] = (h - r.l @ self._B[:n]) / r.d
+            self._a[n] = (yi - r.lrow @ self._a[:n]) / r.d
+            self._B[n] = (h - r.lrow @ self._B[:n]) / r.d
             if self._V is not None and r.v is not None:
                 self._V[n] = r.v
                 self._grid_absorb(n, n + 1)
