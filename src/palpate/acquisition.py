@@ -50,7 +50,8 @@ F64 = NDArray[np.float64]
 class Acquisition(Protocol):
     """Maps mu (N,), sigma (N,), level and scale to scores (N,); larger is better."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, mu: F64, sigma: F64, *, level: float, scale: float) -> F64: ...
 

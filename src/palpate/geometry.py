@@ -158,7 +158,8 @@ class Workspace:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Workspace:
-        return cls(float(d["width"]), float(d["height"]), tuple(d.get("origin", (0.0, 0.0))), int(d.get("nx", 200)), int(d.get("ny", 200)))  # type: ignore[arg-type]
+        o = d.get("origin", (0.0, 0.0))
+        return cls(float(d["width"]), float(d["height"]), (float(o[0]), float(o[1])), int(d.get("nx", 200)), int(d.get("ny", 200)))
 
 
 @dataclass(frozen=True, eq=False)

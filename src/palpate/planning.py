@@ -99,9 +99,9 @@ def select_batch(
         i = safe_argmax(scores, mask)
         chosen.append(i)
         mask[i] = False
-        fantasy.add(gp.grid[i])  # type: ignore[index]
+        fantasy.add(gp.grid[i])
     idx = np.asarray(chosen, dtype=np.intp)
-    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=fantasy)  # type: ignore[index]
+    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=fantasy)
 
 
 def path_length(points: ArrayLike, *, start: ArrayLike | None = None) -> float:

@@ -28,7 +28,8 @@ class Kernel(Protocol):
     ``k(A, B)`` maps ``A`` (m, 2) and ``B`` (n, 2), metres, to the (m, n) correlations.
     """
 
-    lengthscale: tuple[float, float]
+    @property
+    def lengthscale(self) -> tuple[float, float]: ...
 
     def __call__(self, A: F64, B: F64) -> F64: ...
 

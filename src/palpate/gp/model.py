@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import cho_solve, solve_triangular
 
-from palpate.errors import ConfigError, DataError, NumericalFailure
+from palpate.errors import ConfigError, DataError, GeometryError, NumericalFailure
 from palpate.geometry import as_points
 from palpate.gp.kernels import KERNELS, Kernel, make_kernel
 
@@ -366,7 +366,7 @@ class GaussianProcess:
         O(m N) on the grid. Raises ``DataError`` (and changes nothing) on non-finite or
         mis-shaped input.
         """
-        Xa = as_points(X, name="X")
+        Xa = _data_points(X)
         ya = np.asarray(y, dtype=np.float64).reshape(-1)
         if len(ya) != len(Xa):
             raise DataError(f"X has {len(Xa)} points but y has {len(ya)} values")
@@ -457,7 +457,7 @@ class GaussianProcess:
 
     def fit(self, X: ArrayLike, y: ArrayLike) -> GaussianProcess:
         """Forget all data, then condition on ``y`` (n,) at ``X`` (n, 2); returns self."""
-        Xa = as_points(X, name="X")
+        Xa = _data_points(X)
         ya = np.asarray(y, dtype=np.float64).reshape(-1)
         if len(ya) != len(Xa) or not np.all(np.isfinite(ya)):
             raise DataError(f"fit needs finite y of the same length as X; got {len(Xa)} points and y of shape {ya.shape}")
@@ -487,7 +487,7 @@ class GaussianProcess:
         B = self._B[:n]
         A = B.T @ B
         A[np.diag_indices(p)] += 1e-10 * max(1.0, float(np.trace(A)) / p)
-        return np.linalg.solve(A, B.T @ self._a[:n])
+        return np.asarray(np.linalg.solve(A, B.T @ self._a[:n]), dtype=np.float64)
 
     def _require_grid(self) -> None:
         if self.grid is None:
@@ -634,6 +634,14 @@ def _lml(X: F64, y: F64, hp: GPHyperparameters, mean: MeanBasis, origin: F64, sp
         resid = y - H @ beta
     alpha = cho_solve((L, True), resid)
     return float(-0.5 * resid @ alpha - np.log(np.diag(L)).sum() - 0.5 * n * math.log(2 * math.pi))
+
+
+def _data_points(X: ArrayLike) -> F64:
+    """Training inputs as (m, 2) float64, or ``DataError`` naming the bad row."""
+    try:
+        return as_points(X, name="X")
+    except GeometryError as exc:
+        raise DataError(str(exc)) from exc
 
 
 def _match_rows(A: F64, B: F64) -> NDArray[np.intp] | None:

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
 from palpate.acquisition import ACQUISITIONS, Acquisition, make_acquisition
-from palpate.boundary import BoundaryMetrics, evaluate, implicit_level, region
+from palpate.boundary import MIN_CONTRAST, BoundaryMetrics, evaluate, implicit_level, region
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
 from palpate.geometry import Shape, Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
@@ -34,7 +34,8 @@ F64 = NDArray[np.float64]
 class LevelRule(Protocol):
     """Chooses the boundary level ``h`` from a session's current state."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, session: Session) -> float: ...
 
@@ -255,6 +256,13 @@ class Session:
         """Current boundary level ``h`` (raises ``NoContrastError`` without contrast)."""
         if self.gp.n == 0:
             raise NoContrastError("no measurements yet: boundary not estimated")
+        y = self.gp.y
+        lo, hi = float(y.min()), float(y.max())
+        if hi - lo <= MIN_CONTRAST * max(1.0, abs(lo), abs(hi)):
+            raise NoContrastError(
+                f"no contrast: all {len(y)} measurements equal {lo:.6g} (probe never in contact, or a phantom "
+                "without contrast): boundary not estimated"
+            )
         return self.level_rule(self)
 
     def region(self) -> BaseGeometry:

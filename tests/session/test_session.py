@@ -1,0 +1,139 @@
+import numpy as np
+import pytest
+
+from palpate.errors import ConfigError, DataError, NoContrastError
+from palpate.experiments.trial import run_session
+from palpate.geometry import Workspace, thesis_disk
+from palpate.session import Session, SessionConfig
+from palpate.tissue import SigmoidTissue
+
+
+def _setup(seed=0, **kw):
+    ws = Workspace(0.05, 0.025, nx=100, ny=50)
+    shape = thesis_disk(ws)
+    cfg = SessionConfig(seed=seed, **kw)
+    return ws, shape, Session(ws, cfg), SigmoidTissue(shape, ws, noise=0.01)
+
+
+def test_ask_is_idempotent_until_tell():
+    ws, shape, s, tissue = _setup()
+    a = s.ask()
+    b = s.ask()
+    assert a is b and a.kind == "initial" and len(a) == 5
+    s.tell(a.points, tissue.measure(a.points, np.random.default_rng(0)))
+    c = s.ask()
+    assert c.kind == "adaptive" and c.iteration == 1 and len(c) == 10
+
+
+def test_plans_start_from_the_probe_position_and_never_repeat_a_candidate():
+    ws, shape, s, tissue = _setup()
+    rng = np.random.default_rng(0)
+    seen = set()
+    while not s.done:
+        p = s.ask()
+        assert np.allclose(p.start, s.position)
+        for q in p.points:
+            key = q.tobytes()
+            assert key not in seen
+            seen.add(key)
+        s.tell(p.points, tissue.measure(p.points, rng))
+    assert s.n_measurements == 105 and len(seen) == 105
+    with pytest.raises(ConfigError, match="complete"):
+        s.ask()
+
+
+def test_rejected_tell_leaves_the_session_unchanged():
+    ws, shape, s, tissue = _setup()
+    p = s.ask()
+    v = tissue.measure(p.points, np.random.default_rng(0))
+    bad = v.copy()
+    bad[3] = np.nan
+    with pytest.raises(DataError, match="measurement 3"):
+        s.tell(p.points, bad)
+    with pytest.raises(DataError, match="outside the workspace"):
+        s.tell(p.points + 1.0, v)
+    with pytest.raises(DataError):
+        s.tell(p.points, v[:-1])
+    assert s.n_measurements == 0 and s.ask() is p
+    s.tell(p.points, v)
+    assert s.n_measurements == 5
+
+
+def test_along_path_samples_and_partial_tells():
+    ws, shape, s, tissue = _setup()
+    rng = np.random.default_rng(0)
+    p = s.ask()
+    s.tell(p.points, tissue.measure(p.points, rng))
+    p = s.ask()
+    extra = (p.points[:-1] + p.points[1:]) / 2  # samples along the tour
+    s.tell(np.vstack([p.points[:4], extra]), tissue.measure(np.vstack([p.points[:4], extra]), rng))
+    assert s.iteration == 1  # six planned points still to come
+    rest = s.ask()
+    assert len(rest) == 6
+    s.tell(rest.points, tissue.measure(rest.points, rng))
+    assert s.iteration == 2 and s.n_measurements == 5 + 10 + 9
+
+
+def test_flat_data_means_no_boundary():
+    """G2: constant observations leave the boundary undefined instead of inventing one."""
+    ws, shape, s, tissue = _setup()
+    p = s.ask()
+    s.tell(p.points, np.full(len(p), 3.0))
+    with pytest.raises(NoContrastError):
+        s.level()
+    q = s.ask()  # explores without a level
+    assert len(q) == 10
+
+
+def test_replaying_the_tells_reproduces_the_session_exactly():
+    """G6 / L2: same seed and same log give the same batches, bit for bit."""
+    ws, shape, s, tissue = _setup(seed=7)
+    rng = np.random.default_rng(1)
+    log = []
+    while not s.done:
+        p = s.ask()
+        v = tissue.measure(p.points, rng)
+        log.append((p.points.copy(), v))
+        s.tell(p.points, v)
+    r = Session(ws, SessionConfig(seed=7))
+    for pts, v in log:
+        q = r.ask()
+        assert np.array_equal(q.points, pts)
+        r.tell(pts, v)
+    assert np.array_equal(r.gp.grid_mean, s.gp.grid_mean)
+
+
+def test_end_to_end_error_falls_below_a_bound():
+    ws, shape, s, tissue = _setup()
+    errors = run_session(s, tissue, np.random.default_rng(0), truth=shape, record=True)
+    assert len(errors) == 11
+    assert errors[-1] < 0.6  # % of the search area (the thesis reports 0.056 for the disk)
+    assert s.metrics(shape).sensitivity > 0.95
+
+
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        ({"algorithm": "ei"}, "algorithm"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"alpha": 0.0}, "alpha"),
+        ({"batch_size": 0}, "batch_size"),
+        ({"iterations": -1}, "iterations"),
+        ({"level": "known"}, "known_level"),
+    ],
+)
+def test_bad_config(kw, msg):
+    with pytest.raises(ConfigError, match=msg):
+        SessionConfig(**kw)
+
+
+def test_batch_larger_than_the_grid():
+    with pytest.raises(ConfigError, match="grid"):
+        Session(Workspace(0.01, 0.01, nx=3, ny=3), SessionConfig(batch_size=10))
+
+
+def test_config_round_trips_and_rejects_unknown_keys():
+    cfg = SessionConfig(algorithm="ucb", seed=3)
+    assert SessionConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match="max_forse"):
+        SessionConfig.from_dict({**cfg.to_dict(), "max_forse": 1})

@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+import shapely
+
+from palpate.boundary import evaluate, implicit_level, region, symmetric_difference_percent
+from palpate.errors import ConfigError, NoContrastError
+from palpate.geometry import Shape, Workspace
+
+
+def test_region_of_a_cone_is_its_disk():
+    ws = Workspace(0.04, 0.02, nx=200, ny=100)
+    c = np.array([0.02, 0.01])
+    mu = 0.006 - np.linalg.norm(ws.grid - c, axis=1)  # > 0 inside r = 6 mm
+    r = region(mu, ws, 0.0)
+    assert r.area == pytest.approx(np.pi * 0.006**2, rel=2e-3)
+
+
+def test_region_closes_along_the_border_and_keeps_holes():
+    ws = Workspace(0.02, 0.02, nx=100, ny=100)
+    d = np.linalg.norm(ws.grid - [0.01, 0.01], axis=1)
+    mu = (d > 0.004).astype(float)  # everything but a hole in the middle
+    r = region(mu, ws, 0.5)
+    assert r.area == pytest.approx(ws.area - np.pi * 0.004**2, rel=0.01)
+    assert shapely.get_num_interior_rings(r.geoms[0] if hasattr(r, "geoms") else r) == 1
+
+
+def test_symmetric_difference_matches_a_fine_pixel_count(workspace, disk):
+    # An estimate: the disk shifted by 1 mm. Count pixels on a 1000 x 500 grid.
+    est = shapely.affinity.translate(disk.geometry, 0.001, 0.0005)
+    m = evaluate(est, disk, workspace)
+    fine = workspace.with_grid(1000, 500).grid
+    a = shapely.contains_xy(est, fine[:, 0], fine[:, 1])
+    b = disk.contains(fine)
+    pixel = 100.0 * np.mean(a ^ b)
+    assert m.error_percent == pytest.approx(pixel, abs=0.02)
+    assert 0 < m.sensitivity < 1 and 0 < m.specificity < 1
+    assert m.hausdorff_mm == pytest.approx(np.hypot(1.0, 0.5), rel=0.02)
+
+
+def test_perfect_estimate_has_zero_error(workspace, disk):
+    m = evaluate(disk.geometry, disk, workspace)
+    assert m.error_percent == pytest.approx(0.0, abs=1e-9)
+    assert m.sensitivity == pytest.approx(1.0) and m.specificity == pytest.approx(1.0)
+
+
+def test_empty_estimate_costs_the_whole_tumor(workspace, disk):
+    m = evaluate(shapely.geometry.MultiPolygon(), disk, workspace)
+    assert m.error_percent == pytest.approx(100 * disk.area / workspace.area)
+    assert m.hausdorff_mm == float("inf")
+
+
+def test_implicit_level_and_its_failures():
+    assert implicit_level(np.array([1.0, 3.0, 2.0]), 0.5) == 2.0
+    assert implicit_level(np.array([1.0, 3.0]), 0.7) == pytest.approx(2.4)
+    with pytest.raises(NoContrastError, match="no contrast"):
+        implicit_level(np.full(10, 4.2))
+    with pytest.raises(ConfigError):
+        implicit_level(np.array([0.0, 1.0]), 1.0)
+
+
+def test_sigmoid_map_at_mid_level_recovers_the_disk(workspace, disk):
+    from palpate.tissue import SigmoidTissue
+
+    mu = SigmoidTissue(disk, workspace).truth(workspace.grid)
+    assert symmetric_difference_percent(mu, workspace, 0.5, disk) < 0.01
+
+
+def test_shape_helpers(workspace):
+    s = Shape.rectangle((0.02, 0.01), (0.01, 0.004), angle_deg=30)
+    assert s.area == pytest.approx(4e-5)

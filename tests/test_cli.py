@@ -1,0 +1,71 @@
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from palpate.cli import main
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+def test_help_lists_the_commands(runner):
+    r = runner.invoke(main, ["--help"])
+    assert r.exit_code == 0
+    for cmd in ("demo", "simulate", "table31", "convergence"):
+        assert cmd in r.output
+
+
+def test_demo_prints_errors_and_writes_a_figure(runner, tmp_path):
+    r = runner.invoke(main, ["demo", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert r.output.count("boundary error") >= 11
+    assert "seed 0" in r.output
+    png = tmp_path / "demo.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_json_with_a_wkt_tumor(runner, tmp_path):
+    wkt = tmp_path / "t.wkt"
+    wkt.write_text("POLYGON ((15 8, 30 8, 30 16, 15 16, 15 8))")
+    r = runner.invoke(main, ["simulate", "--tumor", str(wkt), "--width", "50", "--height", "25", "--iterations", "3", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    assert out["n_measurements"] == 35 and out["metrics"]["true_area_mm2"] == pytest.approx(120.0)
+
+
+def test_simulate_with_the_real_phantom_mask(runner, recordings):
+    r = runner.invoke(main, ["simulate", "--tumor", str(recordings / "horseshoe_ground_truth.png"), "--iterations", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["n_measurements"] == 25
+
+
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["simulate", "--noise", "-0.1"], "--noise"),
+        (["simulate", "--tumor", "nowhere.wkt"], "existing file"),
+        (["simulate", "--gamma", "2"], "gamma"),
+        (["simulate", "--algorithm", "ei"], "algorithm"),
+    ],
+)
+def test_bad_arguments_fail_clearly(runner, args, msg):
+    r = runner.invoke(main, args)
+    assert r.exit_code == 2
+    assert msg in r.output
+
+
+def test_wkt_without_workspace_says_what_to_give(runner, tmp_path):
+    wkt = tmp_path / "t.wkt"
+    wkt.write_text("POLYGON ((15 8, 30 8, 30 16, 15 16, 15 8))")
+    r = runner.invoke(main, ["simulate", "--tumor", str(wkt)])
+    assert r.exit_code == 2 and "--width and --height" in r.output
+
+
+def test_tumor_outside_the_workspace_fails_clearly(runner, tmp_path):
+    wkt = tmp_path / "t.wkt"
+    wkt.write_text("POLYGON ((45 8, 60 8, 60 16, 45 16, 45 8))")
+    r = runner.invoke(main, ["simulate", "--tumor", str(wkt), "--width", "50", "--height", "25"])
+    assert r.exit_code == 2 and "not inside the workspace" in r.output

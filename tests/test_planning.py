@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from palpate.acquisition import ILSUCB
+from palpate.errors import ConfigError, NumericalFailure
+from palpate.geometry import Workspace
+from palpate.gp import GaussianProcess, GPHyperparameters
+from palpate.planning import (
+    nearest_neighbour_tour,
+    path_length,
+    plan_tour,
+    raster_path,
+    safe_argmax,
+    sample_path,
+    select_batch,
+)
+
+
+def _gp(ws, n=8, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(0, 0.02, (n, 2))
+    gp = GaussianProcess(GPHyperparameters(), grid=ws.grid)
+    gp.add(X, (X[:, 0] > 0.01).astype(float))
+    return gp
+
+
+def test_batch_is_distinct_and_follows_the_greedy_rule():
+    ws = Workspace(0.02, 0.02, nx=30, ny=30)
+    gp = _gp(ws)
+    b = select_batch(gp, ILSUCB(), 0.5, 10)
+    assert len(set(b.indices.tolist())) == 10
+    # The first pick is the argmax of the acquisition on the unconditioned posterior.
+    first = np.argmax(ILSUCB()(gp.grid_mean, gp.grid_std, level=0.5, scale=gp.scale))
+    assert b.indices[0] == first
+    # Each later pick maximises the acquisition after conditioning on the earlier ones.
+    f = gp.fantasy()
+    for i in b.indices[:-1]:
+        f.add(ws.grid[i])
+    s = ILSUCB()(gp.grid_mean, np.sqrt(f.variance), level=0.5, scale=gp.scale)
+    s[b.indices[:-1]] = -np.inf
+    assert b.indices[-1] == int(np.argmax(s))
+
+
+def test_batch_larger_than_the_candidates_is_refused():
+    ws = Workspace(0.01, 0.01, nx=3, ny=3)
+    gp = _gp(ws)
+    with pytest.raises(ConfigError, match="exceeds"):
+        select_batch(gp, ILSUCB(), 0.5, 10)
+    with pytest.raises(ConfigError):
+        select_batch(gp, ILSUCB(), 0.5, 0)
+
+
+def test_never_argmax_over_nan():
+    """G5: np.argmax([1, nan, 3]) is 1; safe_argmax picks 2 and refuses all-NaN."""
+    assert safe_argmax(np.array([1.0, np.nan, 3.0])) == 2
+    with pytest.raises(NumericalFailure):
+        safe_argmax(np.array([np.nan, np.nan]))
+    ws = Workspace(0.02, 0.02, nx=10, ny=10)
+    gp = _gp(ws)
+
+    def partly_nan(mu, sigma):
+        s = sigma.copy()
+        s[::2] = np.nan
+        return s
+
+    b = select_batch(gp, ILSUCB(), 0.5, 5, score_fn=partly_nan)
+    assert np.all(b.indices % 2 == 1)
+    with pytest.raises(NumericalFailure):
+        select_batch(gp, ILSUCB(), 0.5, 1, score_fn=lambda m, s: np.full_like(m, np.nan))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 18), st.integers(0, 10_000), st.booleans())
+def test_tour_visits_every_point_once_and_beats_nearest_neighbour(k, seed, with_start):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 0.05, (k, 2))
+    start = rng.uniform(0, 0.05, 2) if with_start else None
+    t = plan_tour(pts, start=start)
+    assert sorted(t.order.tolist()) == list(range(k))
+    assert np.array_equal(t.points, pts[t.order])
+    assert t.length == pytest.approx(path_length(t.points, start=start))
+    nn = nearest_neighbour_tour(pts, start=start)
+    # Integer rounding of distances costs at most k * (max distance / 30000).
+    assert t.length <= nn.length + k * 0.08 / 30000
+
+
+def test_tour_of_a_line_from_one_end_is_the_line():
+    pts = np.array([[0.03, 0.0], [0.01, 0.0], [0.02, 0.0], [0.04, 0.0]])
+    t = plan_tour(pts, start=[0.0, 0.0])
+    assert t.points[:, 0] == pytest.approx([0.01, 0.02, 0.03, 0.04])
+    assert t.length == pytest.approx(0.04)
+
+
+def test_sample_path_spacing_and_endpoints():
+    p = sample_path([[0, 0], [0.01, 0], [0.01, 0.0105]], 1e-3)
+    assert p[0] == pytest.approx([0, 0]) and p[-1] == pytest.approx([0.01, 0.0105])
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    assert steps.max() <= 1e-3 + 1e-12
+    assert len(p) == 22
+    # Zero-length segments and repeated points do not divide by zero.
+    q = sample_path([[0, 0], [0, 0], [0.002, 0]], 1e-3)
+    assert np.all(np.isfinite(q)) and len(q) == 3
+    with pytest.raises(ConfigError):
+        sample_path([[0, 0], [1, 0]], 0.0)
+
+
+def test_raster_covers_the_workspace():
+    ws = Workspace(0.054, 0.049)
+    w = raster_path(ws, row_spacing=2e-3)
+    assert len(w) == 2 * 25
+    assert w[:, 1].max() == pytest.approx(0.048) and w[0, 0] == 0 and w[1, 0] == pytest.approx(0.054)
+    pts = sample_path(w, 1e-3)
+    assert ws.contains(pts, tol=1e-12).all()
