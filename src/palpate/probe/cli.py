@@ -1,0 +1,234 @@
+"""``palpate probe ...``: characterize recordings, stream a live probe, fit a calibration.
+
+Register with ``main.add_command(probe_group)``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from palpate.errors import PalpateError
+from palpate.probe.spec import METRES_PER_COUNT, SPRING_RATE_N_PER_M
+
+__all__ = ["probe_group"]
+
+
+@click.group("probe")
+def probe_group() -> None:
+    """The PALP probe: characterize recordings, stream live, calibrate."""
+
+
+def _fail(exc: PalpateError) -> None:
+    raise click.ClickException(str(exc)) from exc
+
+
+@probe_group.command("characterize")
+@click.argument("files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--um-per-unit",
+    type=float,
+    default=None,
+    help="Convert raw dVRK units to micrometres with this factor (default: report raw "
+    "units, and show the nominal 2 mm / 4096 units = 0.488 um as an assumption).",
+)
+@click.option("--trim-mm", type=float, default=2.0, show_default=True, help="Row start dropped (settling).")
+@click.option("--noise-window", type=int, default=15, show_default=True, help="Noise estimator window (local quadratic fit), samples.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
+def characterize_cmd(
+    files: tuple[str, ...], um_per_unit: float | None, trim_mm: float, noise_window: int, as_json: bool
+) -> None:
+    """Noise, sensitivity, SNR and hysteresis of recorded traces.
+
+    FILES are dVRK sweeps (value,x_m,...,r33; two files in opposite directions give the
+    hysteresis) or palpate probe recordings (from `probe stream --record`).
+    """
+    from palpate.probe.characterize import characterize_sweeps, sensitivity, snr, trace_noise
+    from palpate.probe.flags import is_usable
+    from palpate.probe.recording import is_dvrk_sweep, read_dvrk_sweep, read_recording
+
+    console = Console()
+    try:
+        sweeps = [f for f in files if is_dvrk_sweep(f)]
+        recs = [f for f in files if f not in sweeps]
+        out: dict[str, Any] = {"files": list(files)}
+        if sweeps:
+            rep = characterize_sweeps(
+                [read_dvrk_sweep(f) for f in sweeps], trim_m=trim_mm * 1e-3, noise_window=noise_window
+            )
+            assumed = um_per_unit is None
+            factor = METRES_PER_COUNT * 1e6 if assumed else float(um_per_unit)  # um per unit
+            out["dvrk"] = {
+                "units": "raw linearized encoder units",
+                "um_per_unit": factor,
+                "um_per_unit_assumed": assumed,
+                "sigma_units": rep.sigma,
+                "sigma_um": rep.sigma * factor,
+                "sensitivity_4sigma_units": rep.sensitivity.threshold,
+                "sensitivity_4sigma_um": rep.sensitivity.threshold * factor,
+                "sensitivity_mN": rep.sensitivity.threshold * factor * 1e-6 * SPRING_RATE_N_PER_M * 1e3,
+                "rows": [r.__dict__ for r in rep.rows],
+                "hysteresis": [
+                    {"rows": p, **h.__dict__} for p, h in zip(rep.pairs, rep.hysteresis, strict=True)
+                ],
+                "trim_mm": trim_mm,
+                "noise_window": noise_window,
+            }
+            if not as_json:
+                _print_sweeps(console, rep, factor, assumed)
+        for f in recs:
+            rec = read_recording(f)
+            d = rec.columns["deflection_m"]
+            usable = is_usable(rec.columns["flags"].astype(np.uint16))
+            d = d[usable & np.isfinite(d)]
+            sig_rest = trace_noise(d)
+            sig_slide = trace_noise(d, window=noise_window)
+            sens = sensitivity(sig_rest)
+            entry = {
+                "samples": int(d.size),
+                "sigma_um_detrended_std": sig_rest * 1e6,
+                "sigma_um_running_median": sig_slide * 1e6,
+                "sensitivity_4sigma_um": sens.threshold * 1e6,
+                "sensitivity_mN": sens.force_n * 1e3,
+                "snr": snr(d, sig_slide) if sig_slide > 0 else math.nan,
+            }
+            out.setdefault("recordings", {})[f] = entry
+            if not as_json:
+                t = Table(title=f"{f} ({rec.metadata.get('url', '?')}, {d.size} usable samples)")
+                t.add_column("figure")
+                t.add_column("value", justify="right")
+                for k, v in entry.items():
+                    t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+                console.print(t)
+    except PalpateError as exc:
+        _fail(exc)
+    if as_json:
+        click.echo(json.dumps(out, indent=2, default=float))
+
+
+def _print_sweeps(console: Console, rep: Any, factor: float, assumed: bool) -> None:
+    note = " (ASSUMED nominal 0.488 um/unit)" if assumed else ""
+    t = Table(title="dVRK sweeps: per row (values in raw units)")
+    for c in ("file", "row", "n", "across mm", "dir", "sigma", "SNR", "peak", "baseline"):
+        t.add_column(c, justify="right")
+    for r in rep.rows:
+        t.add_row(
+            Path(r.file).name, str(r.row), str(r.n), f"{r.across_m * 1e3:.2f}", f"{r.direction:+d}",
+            f"{r.sigma:.2f}", f"{r.snr:.1f}", f"{r.peak:.0f}", f"{r.baseline:.0f}",
+        )
+    console.print(t)
+    s = rep.sigma
+    console.print(
+        f"noise sigma (median over rows, residual about a local quadratic, {rep.noise_window} samples): "
+        f"{s:.2f} units = {s * factor:.2f} um{note}"
+    )
+    console.print(
+        f"sensitivity 4 sigma: {4 * s:.2f} units = {4 * s * factor:.2f} um = "
+        f"{4 * s * factor * 1e-6 * SPRING_RATE_N_PER_M * 1e3:.3f} mN{note}"
+    )
+    if rep.hysteresis:
+        h = Table(title="hysteresis: forward row vs nearest backward row (raw units)")
+        for c in ("rows", "d across mm", "max |f-b|", "rms", "/ 4 sigma", "lag mm", "max aligned", "rms aligned", "offset", "max resid"):
+            h.add_column(c, justify="right")
+        for (i, j, dc), hy in zip(rep.pairs, rep.hysteresis, strict=True):
+            h.add_row(
+                f"{i}-{j}", f"{dc * 1e3:.2f}", f"{hy.max_difference:.0f}", f"{hy.rms_difference:.0f}",
+                f"{hy.within:.1f}", f"{hy.lag_m * 1e3:+.2f}", f"{hy.max_difference_aligned:.0f}",
+                f"{hy.rms_difference_aligned:.0f}", f"{hy.offset:+.0f}", f"{hy.max_difference_residual:.0f}",
+            )
+        console.print(h)
+
+
+@probe_group.command("stream")
+@click.option("--port", "url", required=True, help="sim://, serial:///dev/ttyACM0, socket://host:port, ...")
+@click.option("--record", type=click.Path(dir_okay=False, writable=True), default=None, help="Write every sample here (CSV).")
+@click.option("--duration", type=float, default=None, help="Seconds to stream (default: until Ctrl-C).")
+@click.option("--calibration", type=click.Path(exists=True, dir_okay=False), default=None, help="Calibration JSON.")
+@click.option("--every", type=float, default=0.2, show_default=True, help="Seconds between printed lines.")
+def stream_cmd(url: str, record: str | None, duration: float | None, calibration: str | None, every: float) -> None:
+    """Print live deflection and force; optionally record every sample."""
+    from palpate.probe.calibration import Calibration
+    from palpate.probe.device import open_probe
+    from palpate.probe.flags import describe_flags, is_usable
+    from palpate.probe.recording import RecordingWriter
+
+    opts: dict[str, Any] = {}
+    if calibration is not None:
+        opts["calibration"] = Calibration.load(calibration)
+    elif not url.startswith("sim:"):
+        click.echo("warning: no --calibration: nominal 2 mm / 4096 counts, not linearized", err=True)
+    writer = None
+    try:
+        with open_probe(url, **opts) as probe:
+            click.echo(f"probe {url}: firmware {probe.firmware}")
+            if record:
+                writer = RecordingWriter(record, metadata={"url": url, "firmware": probe.firmware})
+            end = math.inf if duration is None else time.monotonic() + duration
+            next_print = 0.0
+            n = 0
+            while time.monotonic() < end:
+                r = probe.read()
+                n += len(r)
+                if writer is not None:
+                    writer.write(r)
+                now = time.monotonic()
+                if len(r) and now >= next_print:
+                    ok = is_usable(r.flags)
+                    d = r.deflection_m[-1]
+                    f = r.force_n[-1]
+                    click.echo(
+                        f"t={r.t_s[-1]:9.3f} s  deflection={d * 1e3:8.4f} mm  force={f * 1e3:8.2f} mN  "
+                        f"usable={int(ok.sum())}/{len(r)}  flags={describe_flags(int(r.flags[-1]))}"
+                    )
+                    next_print = now + every
+            st = probe.stats
+            click.echo(
+                f"{n} samples; rejected {st.rejected} {dict(st.rejected_frames)}; gaps {st.gaps} "
+                f"({st.missing} frames missing)"
+            )
+    except PalpateError as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+@probe_group.command("calibrate")
+@click.argument("points", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Calibration JSON to write.")
+@click.option("--degree", type=int, default=6, show_default=True)
+@click.option("--max-rms-um", type=float, default=10.0, show_default=True)
+def calibrate_cmd(points: str, output: str, degree: int, max_rms_um: float) -> None:
+    """Fit a calibration from POINTS, a CSV with columns position_m,counts.
+
+    position_m: known tip deflection from the reference stage (metres); counts: unwrapped
+    counts averaged while held there.
+    """
+    from palpate.errors import DataError
+    from palpate.probe.calibration import fit_calibration
+
+    try:
+        a = np.genfromtxt(points, delimiter=",", names=True)
+        names = a.dtype.names or ()
+        if "position_m" not in names or "counts" not in names:
+            raise DataError(f"{points}: need columns position_m,counts, got {names}")
+        cal = fit_calibration(
+            a["position_m"], a["counts"], degree=degree, max_rms_m=max_rms_um * 1e-6, note=f"from {points}"
+        )
+    except PalpateError as exc:
+        _fail(exc)
+    cal.save(output)
+    click.echo(
+        f"wrote {output}: degree {cal.degree}, {cal.n_points} points, residual RMS "
+        f"{cal.residual_rms_m * 1e6:.2f} um, max {cal.residual_max_m * 1e6:.2f} um"
+    )

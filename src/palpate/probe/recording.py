@@ -1,0 +1,215 @@
+"""Probe recordings: palpate's own CSV, and the recorded dVRK sweep format.
+
+**palpate probe recording** (written by :class:`RecordingWriter`, ``probe stream
+--record``): UTF-8 CSV; first the metadata as ``# key: value`` lines (``format:
+palpate.probe.recording``, ``version: 1``, ``url``, ``firmware``, ...), then the header
+``seq,t_s,host_t,count,status,gap_before,deflection_m,force_n,flags`` and one row per
+sample (SI units; ``nan`` where not usable).
+
+**dVRK sweep** (``../shared/data/dvrk-recordings``): header
+``value,x_m,y_m,z_m,r11,...,r33``; ``value`` is the probe reading in the firmware's raw
+linearized units (not millimetres), ``x_m, y_m, z_m`` the PSM tool tip in the robot base
+frame, metres, and ``r11..r33`` its rotation, row-major.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import TextIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from palpate.errors import DataError
+from palpate.probe.device import Readings
+
+__all__ = [
+    "RECORDING_FORMAT",
+    "RECORDING_COLUMNS",
+    "RecordingWriter",
+    "Recording",
+    "read_recording",
+    "DvrkSweep",
+    "read_dvrk_sweep",
+    "is_dvrk_sweep",
+]
+
+RECORDING_FORMAT = "palpate.probe.recording"
+RECORDING_COLUMNS = (
+    "seq",
+    "t_s",
+    "host_t",
+    "count",
+    "status",
+    "gap_before",
+    "deflection_m",
+    "force_n",
+    "flags",
+)
+_DVRK_COLUMNS = ("value", "x_m", "y_m", "z_m") + tuple(
+    f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)
+)
+
+
+class RecordingWriter:
+    """Append :class:`~palpate.probe.device.Readings` to a recording CSV; a context manager.
+
+    Every block is flushed to the OS as it is written, so a crash loses at most the block
+    being written.
+    """
+
+    def __init__(self, path: str | Path, *, metadata: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self._fh: TextIO = self.path.open("w", encoding="utf-8", newline="")
+        meta = {"format": RECORDING_FORMAT, "version": "1"}
+        meta.update({k: str(v) for k, v in (metadata or {}).items()})
+        for k, v in meta.items():
+            if "\n" in k or "\n" in v or ":" in k:
+                raise DataError(f"metadata key/value must be one line without ':' in the key: {k!r}")
+            self._fh.write(f"# {k}: {v}\n")
+        self._fh.write(",".join(RECORDING_COLUMNS) + "\n")
+        self.rows = 0
+
+    def write(self, readings: Readings) -> None:
+        """Append one block of samples."""
+        buf = io.StringIO()
+        for s in readings.samples():
+            buf.write(
+                f"{s.seq},{s.t_s!r},{s.host_t!r},{s.count},{s.status},{s.gap_before},"
+                f"{s.deflection_m!r},{s.force_n!r},{s.flags}\n"
+            )
+        self._fh.write(buf.getvalue())
+        self._fh.flush()
+        self.rows += len(readings)
+
+    def close(self) -> None:
+        """Flush and close; idempotent."""
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A palpate probe recording: ``columns[name]`` is an ``(n,)`` array."""
+
+    metadata: dict[str, str]
+    columns: dict[str, NDArray[np.float64]] = field(repr=False)
+
+    def __len__(self) -> int:
+        return int(self.columns["seq"].shape[0])
+
+
+def _header_and_rows(path: Path) -> tuple[dict[str, str], list[str], list[list[str]]]:
+    meta: dict[str, str] = {}
+    with path.open("r", encoding="utf-8", newline="") as fh:
+        lines = fh.read().splitlines()
+    body = []
+    for line in lines:
+        if line.startswith("#"):
+            if ":" in line:
+                k, v = line[1:].split(":", 1)
+                meta[k.strip()] = v.strip()
+        elif line.strip():
+            body.append(line)
+    if not body:
+        raise DataError(f"{path}: no header row")
+    reader = csv.reader(body)
+    header = [h.strip() for h in next(reader)]
+    return meta, header, list(reader)
+
+
+def _to_array(path: Path, header: list[str], rows: list[list[str]]) -> NDArray[np.float64]:
+    try:
+        a = np.array(rows, dtype=np.float64)
+    except ValueError as exc:
+        raise DataError(f"{path}: non-numeric or ragged rows ({exc})") from exc
+    if a.size == 0:
+        a = np.zeros((0, len(header)))
+    if a.ndim != 2 or a.shape[1] != len(header):
+        raise DataError(f"{path}: rows do not have {len(header)} fields")
+    return a
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a file written by :class:`RecordingWriter`."""
+    p = Path(path)
+    meta, header, rows = _header_and_rows(p)
+    if meta.get("format") != RECORDING_FORMAT:
+        raise DataError(f"{p}: not a palpate probe recording (format {meta.get('format')!r})")
+    if meta.get("version") != "1":
+        raise DataError(f"{p}: unsupported recording version {meta.get('version')!r}")
+    missing = [c for c in RECORDING_COLUMNS if c not in header]
+    if missing:
+        raise DataError(f"{p}: missing columns {missing}")
+    a = _to_array(p, header, rows)
+    return Recording(meta, {c: a[:, header.index(c)] for c in RECORDING_COLUMNS})
+
+
+@dataclass(frozen=True)
+class DvrkSweep:
+    """A recorded dVRK sweep (``n`` samples).
+
+    Attributes
+    ----------
+    value:
+        ``(n,)`` probe reading in raw linearized encoder units (larger = more deflection).
+    position_m:
+        ``(n, 3)`` tool-tip positions in the robot base frame, metres.
+    rotation:
+        ``(n, 3, 3)`` tool orientations.
+    """
+
+    value: NDArray[np.float64]
+    position_m: NDArray[np.float64]
+    rotation: NDArray[np.float64]
+    path: str = ""
+
+    def __len__(self) -> int:
+        return int(self.value.shape[0])
+
+
+def is_dvrk_sweep(path: str | Path) -> bool:
+    """True if the file's first line is the dVRK sweep header."""
+    with Path(path).open("r", encoding="utf-8") as fh:
+        first = fh.readline().strip()
+    return tuple(h.strip() for h in first.split(",")) == _DVRK_COLUMNS
+
+
+def read_dvrk_sweep(path: str | Path) -> DvrkSweep:
+    """Read a dVRK sweep CSV (``value,x_m,y_m,z_m,r11..r33``).
+
+    Raises :class:`~palpate.errors.DataError` on missing columns, bad numbers or
+    non-finite values, naming the file and the first bad row.
+    """
+    p = Path(path)
+    _, header, rows = _header_and_rows(p)
+    missing = [c for c in _DVRK_COLUMNS if c not in header]
+    if missing:
+        raise DataError(f"{p}: not a dVRK sweep, missing columns {missing}")
+    a = _to_array(p, header, rows)
+    a = a[:, [header.index(c) for c in _DVRK_COLUMNS]]
+    bad = ~np.all(np.isfinite(a), axis=1)
+    if np.any(bad):
+        raise DataError(f"{p}: non-finite value in data row {int(np.flatnonzero(bad)[0]) + 1}")
+    if a.shape[0] == 0:
+        raise DataError(f"{p}: no samples")
+    rot = a[:, 4:].reshape(-1, 3, 3)
+    if not math.isclose(float(np.median(np.abs(np.linalg.det(rot)))), 1.0, abs_tol=0.05):
+        raise DataError(f"{p}: r11..r33 are not rotation matrices (|det| far from 1)")
+    return DvrkSweep(a[:, 0].copy(), a[:, 1:4].copy(), rot, str(p))
