@@ -47,7 +47,9 @@ def test_chunked_chain_equals_one_shot(model: PalpModel, calibration: Calibratio
     assert np.isfinite(whole.deflection_m[502:2000]).all()  # one bad sample poisons nothing
 
 
-def test_hard_stop_is_saturated_not_extrapolated(model: PalpModel, calibration: Calibration) -> None:
+def test_hard_stop_is_saturated_not_extrapolated(
+    model: PalpModel, calibration: Calibration
+) -> None:
     d = np.concatenate([np.linspace(0, 13e-3, 4000), np.full(500, 14e-3)])  # pushed past the stop
     out = process_counts(model.raw_counts(d, np.random.default_rng(5)), calibration)
     sat = (out.flags & SampleFlag.SATURATED) != 0
@@ -59,8 +61,11 @@ def test_hard_stop_is_saturated_not_extrapolated(model: PalpModel, calibration: 
 
 def test_impossible_deflection_is_out_of_range(calibration: Calibration) -> None:
     # A stream that starts in the wrong pole pair: the tip would be 2 mm below rest.
-    out = process_counts(np.full(100, 1000) + np.arange(100) % 3, calibration,
-                         config=ChainConfig(initial_pole_pair=-1))
+    out = process_counts(
+        np.full(100, 1000) + np.arange(100) % 3,
+        calibration,
+        config=ChainConfig(initial_pole_pair=-1),
+    )
     assert np.all(out.flags & SampleFlag.OUT_OF_RANGE)
     assert np.isnan(out.deflection_m).all() and np.isnan(out.force_n).all()
 

@@ -54,8 +54,9 @@ def test_hysteresis_finds_the_filter_lag(model: PalpModel, calibration: Calibrat
     fwd = process_counts(model.raw_counts(d, rng), calibration, config=None)
     bwd = process_counts(model.raw_counts(d[::-1], rng), calibration)
     xb = x[::-1]
-    h = hysteresis(x[60:], fwd.deflection_m[60:], xb[60:], bwd.deflection_m[60:],
-                   step_m=0.1e-3, sigma=12.9e-6)
+    h = hysteresis(
+        x[60:], fwd.deflection_m[60:], xb[60:], bwd.deflection_m[60:], step_m=0.1e-3, sigma=12.9e-6
+    )
     # 50 samples at 1 mm/s and 300 Hz: each pass lags 24.5 samples = 82 um, in opposite directions.
     assert h.lag_m == pytest.approx(-2 * 24.5 / 300 * 1e-3, abs=0.11e-3)
     assert h.max_difference_aligned < h.max_difference

@@ -26,7 +26,9 @@ def _true_path(start: int, steps: list[int], runs: list[int]) -> np.ndarray:
 
 @given(paths)
 @settings(max_examples=200, deadline=None)
-def test_unwrap_is_exact_across_any_number_of_crossings(p: tuple[int, list[int], list[int]]) -> None:
+def test_unwrap_is_exact_across_any_number_of_crossings(
+    p: tuple[int, list[int], list[int]],
+) -> None:
     true = _true_path(*p)
     raw = np.mod(true, 4096)
     u = unwrap_counts(raw, max_jump=None)
@@ -36,7 +38,9 @@ def test_unwrap_is_exact_across_any_number_of_crossings(p: tuple[int, list[int],
 
 @given(paths, st.lists(st.integers(1, 60), min_size=1, max_size=10))
 @settings(max_examples=150, deadline=None)
-def test_unwrap_chunked_equals_one_shot(p: tuple[int, list[int], list[int]], cuts: list[int]) -> None:
+def test_unwrap_chunked_equals_one_shot(
+    p: tuple[int, list[int], list[int]], cuts: list[int]
+) -> None:
     raw = np.mod(_true_path(*p), 4096)
     whole, wflags = Unwrapper().process(raw)
     uw = Unwrapper()

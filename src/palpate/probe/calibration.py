@@ -78,9 +78,7 @@ class Calibration:
         if not math.isfinite(self.origin_counts):
             raise CalibrationError(f"origin_counts must be finite, got {self.origin_counts!r}")
         if not (math.isfinite(self.segment_counts) and self.segment_counts > 0):
-            raise CalibrationError(
-                f"segment_counts must be positive, got {self.segment_counts!r}"
-            )
+            raise CalibrationError(f"segment_counts must be positive, got {self.segment_counts!r}")
         if not (math.isfinite(self.segment_m) and self.segment_m > 0):
             raise CalibrationError(f"segment_m must be positive, got {self.segment_m!r}")
 

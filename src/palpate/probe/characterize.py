@@ -147,7 +147,9 @@ def repeatability(traces: ArrayLike) -> Repeatability:
     mean = t.mean(axis=0)
     rms = float(np.sqrt(np.mean((t - mean) ** 2)))
     span = float(mean.max() - mean.min())
-    return Repeatability(t.shape[0], rms, rms / math.sqrt(t.shape[0]), rms / span if span > 0 else math.nan)
+    return Repeatability(
+        t.shape[0], rms, rms / math.sqrt(t.shape[0]), rms / span if span > 0 else math.nan
+    )
 
 
 @dataclass(frozen=True)
@@ -174,7 +176,9 @@ class Hysteresis:
     n: int
 
 
-def _resample(pos: NDArray[np.float64], val: NDArray[np.float64], grid: NDArray[np.float64]) -> NDArray[np.float64]:
+def _resample(
+    pos: NDArray[np.float64], val: NDArray[np.float64], grid: NDArray[np.float64]
+) -> NDArray[np.float64]:
     o = np.argsort(pos, kind="stable")
     return np.interp(grid, pos[o], val[o], left=np.nan, right=np.nan)
 
@@ -218,16 +222,31 @@ def hysteresis(
         r = float(np.sqrt(np.mean(dd[ok] ** 2)))
         if r < best[0]:
             off = float(np.median(dd[ok]))
-            best = (r, k * step_m, float(np.max(np.abs(dd[ok]))), off, float(np.max(np.abs(dd[ok] - off))))
+            best = (
+                r,
+                k * step_m,
+                float(np.max(np.abs(dd[ok]))),
+                off,
+                float(np.max(np.abs(dd[ok] - off))),
+            )
     mx = float(np.nanmax(np.abs(d)))
     within = mx / (DETECTION_SIGMAS * sigma) if sigma else math.nan
     return Hysteresis(
-        mx, float(np.sqrt(np.nanmean(d**2))), best[1], best[2], best[0], best[3], best[4],
-        within, int(grid.size),
+        mx,
+        float(np.sqrt(np.nanmean(d**2))),
+        best[1],
+        best[2],
+        best[0],
+        best[3],
+        best[4],
+        within,
+        int(grid.size),
     )
 
 
-def sweep_frame(positions_m: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def sweep_frame(
+    positions_m: ArrayLike,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Tissue-plane coordinates of ``(n, 3)`` robot positions (metres).
 
     Fits the plane by SVD; returns ``(along, across, height)``, each ``(n,)``: along the
@@ -249,7 +268,9 @@ def split_rows(along_m: ArrayLike, *, min_jump_m: float = 10e-3) -> list[slice]:
     a = np.asarray(along_m, dtype=np.float64).ravel()
     cuts = np.flatnonzero(np.abs(np.diff(a)) > min_jump_m) + 1
     edges = np.concatenate([[0], cuts, [a.size]])
-    return [slice(int(s), int(e)) for s, e in zip(edges[:-1], edges[1:], strict=True) if e - s >= 10]
+    return [
+        slice(int(s), int(e)) for s, e in zip(edges[:-1], edges[1:], strict=True) if e - s >= 10
+    ]
 
 
 @dataclass(frozen=True)

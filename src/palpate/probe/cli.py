@@ -40,11 +40,23 @@ def _fail(exc: PalpateError) -> None:
     help="Convert raw dVRK units to micrometres with this factor (default: report raw "
     "units, and show the nominal 2 mm / 4096 units = 0.488 um as an assumption).",
 )
-@click.option("--trim-mm", type=float, default=2.0, show_default=True, help="Row start dropped (settling).")
-@click.option("--noise-window", type=int, default=15, show_default=True, help="Noise estimator window (local quadratic fit), samples.")
+@click.option(
+    "--trim-mm", type=float, default=2.0, show_default=True, help="Row start dropped (settling)."
+)
+@click.option(
+    "--noise-window",
+    type=int,
+    default=15,
+    show_default=True,
+    help="Noise estimator window (local quadratic fit), samples.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
 def characterize_cmd(
-    files: tuple[str, ...], um_per_unit: float | None, trim_mm: float, noise_window: int, as_json: bool
+    files: tuple[str, ...],
+    um_per_unit: float | None,
+    trim_mm: float,
+    noise_window: int,
+    as_json: bool,
 ) -> None:
     """Noise, sensitivity, SNR and hysteresis of recorded traces.
 
@@ -62,10 +74,12 @@ def characterize_cmd(
         out: dict[str, Any] = {"files": list(files)}
         if sweeps:
             rep = characterize_sweeps(
-                [read_dvrk_sweep(f) for f in sweeps], trim_m=trim_mm * 1e-3, noise_window=noise_window
+                [read_dvrk_sweep(f) for f in sweeps],
+                trim_m=trim_mm * 1e-3,
+                noise_window=noise_window,
             )
             assumed = um_per_unit is None
-            factor = METRES_PER_COUNT * 1e6 if assumed else float(um_per_unit)  # um per unit
+            factor = METRES_PER_COUNT * 1e6 if um_per_unit is None else float(um_per_unit)
             out["dvrk"] = {
                 "units": "raw linearized encoder units",
                 "um_per_unit": factor,
@@ -74,10 +88,15 @@ def characterize_cmd(
                 "sigma_um": rep.sigma * factor,
                 "sensitivity_4sigma_units": rep.sensitivity.threshold,
                 "sensitivity_4sigma_um": rep.sensitivity.threshold * factor,
-                "sensitivity_mN": rep.sensitivity.threshold * factor * 1e-6 * SPRING_RATE_N_PER_M * 1e3,
+                "sensitivity_mN": rep.sensitivity.threshold
+                * factor
+                * 1e-6
+                * SPRING_RATE_N_PER_M
+                * 1e3,
                 "rows": [r.__dict__ for r in rep.rows],
                 "hysteresis": [
-                    {"rows": p, **h.__dict__} for p, h in zip(rep.pairs, rep.hysteresis, strict=True)
+                    {"rows": p, **h.__dict__}
+                    for p, h in zip(rep.pairs, rep.hysteresis, strict=True)
                 ],
                 "trim_mm": trim_mm,
                 "noise_window": noise_window,
@@ -121,8 +140,15 @@ def _print_sweeps(console: Console, rep: Any, factor: float, assumed: bool) -> N
         t.add_column(c, justify="right")
     for r in rep.rows:
         t.add_row(
-            Path(r.file).name, str(r.row), str(r.n), f"{r.across_m * 1e3:.2f}", f"{r.direction:+d}",
-            f"{r.sigma:.2f}", f"{r.snr:.1f}", f"{r.peak:.0f}", f"{r.baseline:.0f}",
+            Path(r.file).name,
+            str(r.row),
+            str(r.n),
+            f"{r.across_m * 1e3:.2f}",
+            f"{r.direction:+d}",
+            f"{r.sigma:.2f}",
+            f"{r.snr:.1f}",
+            f"{r.peak:.0f}",
+            f"{r.baseline:.0f}",
         )
     console.print(t)
     s = rep.sigma
@@ -136,24 +162,60 @@ def _print_sweeps(console: Console, rep: Any, factor: float, assumed: bool) -> N
     )
     if rep.hysteresis:
         h = Table(title="hysteresis: forward row vs nearest backward row (raw units)")
-        for c in ("rows", "d across mm", "max |f-b|", "rms", "/ 4 sigma", "lag mm", "max aligned", "rms aligned", "offset", "max resid"):
+        for c in (
+            "rows",
+            "d across mm",
+            "max |f-b|",
+            "rms",
+            "/ 4 sigma",
+            "lag mm",
+            "max aligned",
+            "rms aligned",
+            "offset",
+            "max resid",
+        ):
             h.add_column(c, justify="right")
         for (i, j, dc), hy in zip(rep.pairs, rep.hysteresis, strict=True):
             h.add_row(
-                f"{i}-{j}", f"{dc * 1e3:.2f}", f"{hy.max_difference:.0f}", f"{hy.rms_difference:.0f}",
-                f"{hy.within:.1f}", f"{hy.lag_m * 1e3:+.2f}", f"{hy.max_difference_aligned:.0f}",
-                f"{hy.rms_difference_aligned:.0f}", f"{hy.offset:+.0f}", f"{hy.max_difference_residual:.0f}",
+                f"{i}-{j}",
+                f"{dc * 1e3:.2f}",
+                f"{hy.max_difference:.0f}",
+                f"{hy.rms_difference:.0f}",
+                f"{hy.within:.1f}",
+                f"{hy.lag_m * 1e3:+.2f}",
+                f"{hy.max_difference_aligned:.0f}",
+                f"{hy.rms_difference_aligned:.0f}",
+                f"{hy.offset:+.0f}",
+                f"{hy.max_difference_residual:.0f}",
             )
         console.print(h)
 
 
 @probe_group.command("stream")
-@click.option("--port", "url", required=True, help="sim://, serial:///dev/ttyACM0, socket://host:port, ...")
-@click.option("--record", type=click.Path(dir_okay=False, writable=True), default=None, help="Write every sample here (CSV).")
-@click.option("--duration", type=float, default=None, help="Seconds to stream (default: until Ctrl-C).")
-@click.option("--calibration", type=click.Path(exists=True, dir_okay=False), default=None, help="Calibration JSON.")
-@click.option("--every", type=float, default=0.2, show_default=True, help="Seconds between printed lines.")
-def stream_cmd(url: str, record: str | None, duration: float | None, calibration: str | None, every: float) -> None:
+@click.option(
+    "--port", "url", required=True, help="sim://, serial:///dev/ttyACM0, socket://host:port, ..."
+)
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, writable=True),
+    default=None,
+    help="Write every sample here (CSV).",
+)
+@click.option(
+    "--duration", type=float, default=None, help="Seconds to stream (default: until Ctrl-C)."
+)
+@click.option(
+    "--calibration",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Calibration JSON.",
+)
+@click.option(
+    "--every", type=float, default=0.2, show_default=True, help="Seconds between printed lines."
+)
+def stream_cmd(
+    url: str, record: str | None, duration: float | None, calibration: str | None, every: float
+) -> None:
     """Print live deflection and force; optionally record every sample."""
     from palpate.probe.calibration import Calibration
     from palpate.probe.device import open_probe
@@ -164,7 +226,9 @@ def stream_cmd(url: str, record: str | None, duration: float | None, calibration
     if calibration is not None:
         opts["calibration"] = Calibration.load(calibration)
     elif not url.startswith("sim:"):
-        click.echo("warning: no --calibration: nominal 2 mm / 4096 counts, not linearized", err=True)
+        click.echo(
+            "warning: no --calibration: nominal 2 mm / 4096 counts, not linearized", err=True
+        )
     writer = None
     try:
         with open_probe(url, **opts) as probe:
@@ -205,7 +269,13 @@ def stream_cmd(url: str, record: str | None, duration: float | None, calibration
 
 @probe_group.command("calibrate")
 @click.argument("points", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Calibration JSON to write.")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Calibration JSON to write.",
+)
 @click.option("--degree", type=int, default=6, show_default=True)
 @click.option("--max-rms-um", type=float, default=10.0, show_default=True)
 def calibrate_cmd(points: str, output: str, degree: int, max_rms_um: float) -> None:
@@ -223,7 +293,11 @@ def calibrate_cmd(points: str, output: str, degree: int, max_rms_um: float) -> N
         if "position_m" not in names or "counts" not in names:
             raise DataError(f"{points}: need columns position_m,counts, got {names}")
         cal = fit_calibration(
-            a["position_m"], a["counts"], degree=degree, max_rms_m=max_rms_um * 1e-6, note=f"from {points}"
+            a["position_m"],
+            a["counts"],
+            degree=degree,
+            max_rms_m=max_rms_um * 1e-6,
+            note=f"from {points}",
         )
     except PalpateError as exc:
         _fail(exc)

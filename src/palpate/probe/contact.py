@@ -150,7 +150,9 @@ class SurfaceProfile:
         p = np.asarray(points_m, dtype=np.float64)
         z = np.asarray(heights_m, dtype=np.float64).reshape(-1)
         if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] != z.size:
-            raise DataError(f"points must be (m, 2) with m = len(heights); got {p.shape}, {z.shape}")
+            raise DataError(
+                f"points must be (m, 2) with m = len(heights); got {p.shape}, {z.shape}"
+            )
         if p.shape[0] < 3 or not (np.all(np.isfinite(p)) and np.all(np.isfinite(z))):
             raise DataError("a surface profile needs at least 3 finite contact points")
         if outside not in ("nan", "nearest"):

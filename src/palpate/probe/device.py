@@ -43,7 +43,7 @@ class ProbeSample(NamedTuple):
     seq: int
     t_s: float
     host_t: float
-    count: int
+    raw_count: int
     status: int
     gap_before: int
     deflection_m: float
@@ -196,7 +196,7 @@ class ChainedProbe(abc.ABC):
         t0 = self._t0_us or 0
         return Readings(
             seq=arr[:, 0].copy(),
-            t_s=(arr[:, 1] - t0) * 1e-6,
+            t_s=(arr[:, 1] - t0).astype(np.float64) * 1e-6,
             host_t=np.asarray(host_t, dtype=np.float64),
             counts=arr[:, 2].copy(),
             status=status.copy(),

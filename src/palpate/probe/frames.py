@@ -104,7 +104,9 @@ def format_sample(seq: int, t_us: int, count: int, status: int = STATUS_OCF) -> 
     return b"$%s*%02X\n" % (body, checksum(body))
 
 
-def format_banner(firmware: str = "1.2.0", *, proto: int = PROTOCOL_VERSION, rate_hz: int = 300) -> bytes:
+def format_banner(
+    firmware: str = "1.2.0", *, proto: int = PROTOCOL_VERSION, rate_hz: int = 300
+) -> bytes:
     """The banner line, ``!PALP,proto,firmware,rate_hz*CK\\n``."""
     body = b"PALP,%d,%s,%d" % (proto, firmware.encode("ascii"), rate_hz)
     return b"!%s*%02X\n" % (body, checksum(body))
@@ -121,13 +123,14 @@ class Frame(NamedTuple):
     """One accepted sample line.
 
     ``seq`` is the wire counter (0..65535); ``t_us`` the device time unwrapped to a
-    monotonic integer (microseconds since the device's clock origin); ``gap_before`` the
+    monotonic integer (microseconds since the device's clock origin); ``raw_count`` the
+    encoder count 0..4095; ``gap_before`` the
     number of frames missing just before this one (0 normally).
     """
 
     seq: int
     t_us: int
-    count: int
+    raw_count: int
     status: int
     gap_before: int
 
@@ -295,7 +298,12 @@ class FrameParser:
 
     def _banner(self, body: bytes) -> None:
         parts = body.split(b",")
-        if len(parts) != 4 or parts[0] != b"PALP" or not _UINT.match(parts[1]) or not _UINT.match(parts[3]):
+        if (
+            len(parts) != 4
+            or parts[0] != b"PALP"
+            or not _UINT.match(parts[1])
+            or not _UINT.match(parts[3])
+        ):
             self._reject("bad_banner")
             return
         proto = int(parts[1])

@@ -70,7 +70,9 @@ class RecordingWriter:
         meta.update({k: str(v) for k, v in (metadata or {}).items()})
         for k, v in meta.items():
             if "\n" in k or "\n" in v or ":" in k:
-                raise DataError(f"metadata key/value must be one line without ':' in the key: {k!r}")
+                raise DataError(
+                    f"metadata key/value must be one line without ':' in the key: {k!r}"
+                )
             self._fh.write(f"# {k}: {v}\n")
         self._fh.write(",".join(RECORDING_COLUMNS) + "\n")
         self.rows = 0
@@ -80,7 +82,7 @@ class RecordingWriter:
         buf = io.StringIO()
         for s in readings.samples():
             buf.write(
-                f"{s.seq},{s.t_s!r},{s.host_t!r},{s.count},{s.status},{s.gap_before},"
+                f"{s.seq},{s.t_s!r},{s.host_t!r},{s.raw_count},{s.status},{s.gap_before},"
                 f"{s.deflection_m!r},{s.force_n!r},{s.flags}\n"
             )
         self._fh.write(buf.getvalue())

@@ -135,7 +135,9 @@ class SerialProbe(ChainedProbe):
         except (serial.SerialException, OSError, ValueError) as exc:
             raise ProbeError(f"cannot open probe port {self.url!r}: {exc}") from exc
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"palp-reader {self.url}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"palp-reader {self.url}", daemon=True
+        )
         self._thread.start()
         try:
             self._handshake()

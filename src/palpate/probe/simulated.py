@@ -389,7 +389,9 @@ class _LinkedDevice:
     silent until :meth:`unplug` / :meth:`close`.
     """
 
-    def __init__(self, device: SimulatedPalp, *, samples: int | None, rate_hz: float | None, block: int) -> None:
+    def __init__(
+        self, device: SimulatedPalp, *, samples: int | None, rate_hz: float | None, block: int
+    ) -> None:
         self.device = device
         self.samples = samples
         self.rate_hz = float(rate_hz if rate_hz is not None else device.model.rate_hz)
@@ -532,7 +534,7 @@ class TcpPalp(_LinkedDevice):
         self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._server.bind(("127.0.0.1", 0))
         self._server.listen(1)
-        self.url = "socket://127.0.0.1:%d" % self._server.getsockname()[1]
+        self.url = f"socket://127.0.0.1:{self._server.getsockname()[1]}"
         self._conn: socket.socket | None = None
 
     def _accept(self) -> bool:
@@ -630,7 +632,9 @@ class SimulatedProbe(ChainedProbe):
         cal = calibration if calibration is not None else reference_calibration(dev.model)
         super().__init__(calibration=cal, config=config, silence_timeout_s=silence_timeout_s)
         if fail_after is not None and fail_after[0] not in ("silent", "disconnect"):
-            raise ConfigError(f"fail_after kind must be 'silent' or 'disconnect', got {fail_after!r}")
+            raise ConfigError(
+                f"fail_after kind must be 'silent' or 'disconnect', got {fail_after!r}"
+            )
         self.url = "sim://"
         self.device = dev
         self.realtime = realtime
@@ -711,7 +715,10 @@ class SimulatedProbe(ChainedProbe):
                 if left <= 0:
                     if kind == "disconnect":
                         raise ProbeError("simulated probe disconnected (injected fault)")
-                    wait = max(0.0, min(deadline, time.monotonic() + self.silence_timeout_s) - time.monotonic())
+                    wait = max(
+                        0.0,
+                        min(deadline, time.monotonic() + self.silence_timeout_s) - time.monotonic(),
+                    )
                     time.sleep(wait)
                     raise ProbeTimeout(
                         f"probe {self.url!r} silent: no valid frame for {wait:.3f} s "
