@@ -113,3 +113,20 @@ def test_raster_covers_the_workspace():
     assert w[:, 1].max() == pytest.approx(0.048) and w[0, 0] == 0 and w[1, 0] == pytest.approx(0.054)
     pts = sample_path(w, 1e-3)
     assert ws.contains(pts, tol=1e-12).all()
+
+
+@pytest.mark.parametrize("acq_name", ["evr", "ucb", "ils-ucb", "misclassification", "straddle", "lse"])
+def test_pruned_batch_equals_the_full_greedy_batch(acq_name):
+    from palpate.acquisition import make_acquisition
+
+    ws = Workspace(0.03, 0.02, nx=90, ny=60)
+    gp = _gp(ws, n=15, seed=3)
+    acq = make_acquisition(acq_name)
+    allowed = np.ones(ws.nx * ws.ny, dtype=bool)
+    allowed[::7] = False
+    full = select_batch(gp, acq, 0.5, 10, allowed=allowed, pruned_candidates=10**9)
+    pruned = select_batch(gp, acq, 0.5, 10, allowed=allowed, pruned_candidates=60)
+    assert full.fantasy is not None
+    assert np.array_equal(full.indices, pruned.indices)
+    if acq_name in ("ils-ucb", "misclassification", "ucb"):
+        assert pruned.fantasy is None  # the pruned path really ran (others may widen to the full grid)

@@ -7,7 +7,9 @@ maps the posterior on the candidate grid to a score to maximise:
 
 ``mu`` and ``sigma`` are (N,) arrays (posterior mean and latent standard deviation) and
 ``level`` the current boundary level ``h``, all in the measurement's units; ``scale`` is
-the observed measurement range (max y - min y). Every score is computed on ``mu / scale``
+the observed measurement range (max y - min y). ``monotone_in_sigma`` says the score
+never decreases when sigma grows, which lets batch selection prune candidates exactly
+(:func:`palpate.planning.select_batch`). Every score is computed on ``mu / scale``
 and ``sigma / scale``, so the trade-off ``gamma`` is unit-free (the thesis leaves this
 normalisation implicit; SPEC.md asks for it). A constant shift of ``mu`` changes no
 argmax, so UCB needs no offset.
@@ -23,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,6 +67,8 @@ def _check_gamma(gamma: float) -> None:
 class EVR:
     """Expected variance reduction (pure exploration): ``sigma(x) / s``."""
 
+    monotone_in_sigma: ClassVar[bool] = True
+
     name: str = "evr"
 
     def __call__(self, mu: F64, sigma: F64, *, level: float, scale: float) -> F64:
@@ -74,6 +78,8 @@ class EVR:
 @dataclass(frozen=True)
 class UCB:
     """Upper confidence bound: ``gamma mu(x) / s + (1 - gamma) sigma(x) / s``."""
+
+    monotone_in_sigma: ClassVar[bool] = True
 
     gamma: float = 0.5
     name: str = "ucb"
@@ -92,6 +98,8 @@ class ILSUCB:
     High where the map is uncertain and close to the current level ``h``.
     """
 
+    monotone_in_sigma: ClassVar[bool] = True
+
     gamma: float = 0.5
     name: str = "ils-ucb"
 
@@ -109,6 +117,8 @@ class MisclassificationProbability:
     Where sigma is 0 the probability is 0 (or 0.5 exactly on the level).
     """
 
+    monotone_in_sigma: ClassVar[bool] = True
+
     name: str = "misclassification"
 
     def __call__(self, mu: F64, sigma: F64, *, level: float, scale: float) -> F64:
@@ -121,6 +131,8 @@ class MisclassificationProbability:
 @dataclass(frozen=True)
 class Straddle:
     """Straddle (Bryan et al. 2005): ``(beta sigma(x) - |mu(x) - h|) / s``, beta = 1.96."""
+
+    monotone_in_sigma: ClassVar[bool] = True
 
     beta: float = 1.96
     name: str = "straddle"
@@ -142,6 +154,8 @@ class LSEAmbiguity:
     over iterations is kept by :class:`palpate.session.Session` when this acquisition is
     used; called bare it uses the current interval.)
     """
+
+    monotone_in_sigma: ClassVar[bool] = True
 
     beta: float = 3.0
     name: str = "lse"

@@ -353,6 +353,9 @@ def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tu
 
 def _register_optional_groups() -> None:
     """Attach the command groups of the other subsystems."""
+    from palpate.probe.cli import probe_group
+
+    main.add_command(probe_group)
 
 
 _register_optional_groups()

@@ -74,12 +74,21 @@ def select_batch(
     *,
     allowed: NDArray[np.bool_] | None = None,
     score_fn: Callable[[F64, F64], F64] | None = None,
+    pruned_candidates: int = 2000,
 ) -> Batch:
     """Greedy batch of ``size`` distinct grid candidates with variance-only updates.
 
     ``allowed`` (N,) masks candidates that may be chosen (e.g. not chosen before).
     ``score_fn(mu, sigma)`` overrides ``acquisition`` when given. Raises ``ConfigError``
     when ``size`` exceeds the number of allowed candidates.
+
+    For an acquisition that never decreases when sigma grows (``monotone_in_sigma``:
+    every one in :mod:`palpate.acquisition`), the variance updates run on the
+    ``pruned_candidates`` best candidates only: conditioning only shrinks sigma, so a
+    candidate's score before the batch bounds its score during it, and a pick whose
+    exact score beats the best bound outside the subset is the global greedy pick. The
+    batch is then the same as the full computation's, at a fraction of its memory
+    traffic; when the bound check fails it falls back to the full grid.
     """
     if gp.grid is None:
         raise ConfigError("select_batch needs a GP with a candidate grid")
@@ -91,6 +100,14 @@ def select_batch(
         raise ConfigError(f"batch size {size} exceeds the {int(mask.sum())} candidates that may still be chosen")
     mu = gp.grid_mean
     scale = gp.scale
+    if score_fn is None and getattr(acquisition, "monotone_in_sigma", False):
+        m = max(pruned_candidates, 4 * size)
+        upper: F64 | None = None
+        while 4 * m < N:
+            batch, upper = _select_pruned(gp, acquisition, level, size, mask, mu, scale, m, upper)
+            if batch is not None:
+                return batch
+            m *= 4
     fantasy = gp.fantasy()
     chosen: list[int] = []
     for _ in range(size):
@@ -102,6 +119,44 @@ def select_batch(
         fantasy.add(gp.grid[i])
     idx = np.asarray(chosen, dtype=np.intp)
     return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=fantasy)
+
+
+def _select_pruned(
+    gp: GaussianProcess,
+    acquisition: Acquisition,
+    level: float,
+    size: int,
+    mask: NDArray[np.bool_],
+    mu: F64,
+    scale: float,
+    m: int,
+    upper: F64 | None,
+) -> tuple[Batch | None, F64]:
+    """Greedy batch over the top-``m`` candidates by their pre-batch score (or None),
+    and the pre-batch scores (reused by a retry with a larger ``m``)."""
+    if upper is None:
+        upper = acquisition(mu, gp.grid_std, level=level, scale=scale)
+        upper = np.where(mask & np.isfinite(upper), upper, -np.inf)
+    part = np.argpartition(-upper, m)
+    top, rest = part[:m], part[m:]
+    threshold = float(upper[rest].max()) if len(rest) else -np.inf
+    fantasy = gp.fantasy(subset=top)
+    mu_s = mu[top]
+    sub_mask = mask[top].copy()
+    chosen: list[int] = []
+    for _ in range(size):
+        scores = acquisition(mu_s, np.sqrt(fantasy.variance), level=level, scale=scale)
+        try:
+            i = safe_argmax(scores, sub_mask)
+        except NumericalFailure:
+            return None, upper
+        if scores[i] < threshold:
+            return None, upper  # a candidate outside the subset might win: widen it
+        chosen.append(i)
+        sub_mask[i] = False
+        fantasy.add(fantasy._grid[i])  # type: ignore[index]
+    idx = top[np.asarray(chosen, dtype=np.intp)]
+    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=None), upper  # type: ignore[index]
 
 
 def path_length(points: ArrayLike, *, start: ArrayLike | None = None) -> float:

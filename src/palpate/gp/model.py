@@ -119,14 +119,19 @@ class Fantasy:
 
     Created by :meth:`GaussianProcess.fantasy`; :meth:`add` conditions on one more
     point. ``variance`` is the grid's latent variance (N,) after all added points, in
-    the same units as :attr:`GaussianProcess.grid_variance`.
+    the same units as :attr:`GaussianProcess.grid_variance` — or, for a fantasy made
+    with ``subset``, the variance (len(subset),) at those grid indices only, which costs
+    proportionally less (its rows are then not reused by a later real update).
     """
 
     gp: GaussianProcess
     version: int
     s0: F64
     rows: list[_Rows] = field(default_factory=list)
+    subset: NDArray[np.intp] | None = None
     _V: F64 | None = field(default=None, repr=False)
+    _grid: F64 | None = field(default=None, repr=False)
+    _Vbase: F64 | None = field(default=None, repr=False)
 
     @property
     def points(self) -> F64:
@@ -143,12 +148,13 @@ class Fantasy:
             raise DataError("this fantasy is stale: the GP was updated after it was made")
         p = as_points(x, name="fantasy point")[0]
         m = len(self.rows)
+        width = len(self.s0)
         if self._V is None or m >= len(self._V):
-            grown = np.empty((max(16, 2 * m), gp.n_grid))
+            grown = np.empty((max(16, 2 * m), width))
             if self._V is not None and m:
                 grown[:m] = self._V[:m]
             self._V = grown
-        row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V)
+        row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V, grid_pts=self._grid, Vbase=self._Vbase)
         assert row.v is not None
         self._V[m] = row.v
         row.v = self._V[m]
@@ -321,8 +327,21 @@ class GaussianProcess:
             V[:n] = self._V[:n]
             self._V = V
 
-    def _new_row(self, x: F64, pending: Sequence[_Rows], *, with_grid: bool, pending_V: F64 | None = None) -> _Rows:
-        """Factor row for point x given the current data plus ``pending`` extra rows."""
+    def _new_row(
+        self,
+        x: F64,
+        pending: Sequence[_Rows],
+        *,
+        with_grid: bool,
+        pending_V: F64 | None = None,
+        grid_pts: F64 | None = None,
+        Vbase: F64 | None = None,
+    ) -> _Rows:
+        """Factor row for point x given the current data plus ``pending`` extra rows.
+
+        The grid row is computed over ``grid_pts`` with base rows ``Vbase`` (n, M) when
+        given (a subset of the grid), else over the whole grid.
+        """
         n, m = self.n, len(pending)
         k = np.empty(n + m)
         if n:
@@ -343,10 +362,10 @@ class GaussianProcess:
         d = math.sqrt(d2)
         v = None
         if with_grid and self.grid is not None:
-            kg = self.kernel(x[None, :], self.grid)[0]
+            kg = self.kernel(x[None, :], self.grid if grid_pts is None else grid_pts)[0]
             if n:
                 assert self._V is not None
-                kg -= lrow[:n] @ self._V[:n]
+                kg -= lrow[:n] @ (self._V[:n] if Vbase is None else Vbase)
             if m:
                 if pending_V is not None:
                     kg -= lrow[n:] @ pending_V[:m]
@@ -376,7 +395,7 @@ class GaussianProcess:
         if len(Xa) == 0:
             return self
         rows: list[_Rows] | None = None
-        if fantasy is not None and fantasy.version == self.version and len(fantasy.rows) == len(Xa):
+        if fantasy is not None and fantasy.subset is None and fantasy.version == self.version and len(fantasy.rows) == len(Xa):
             fx = fantasy.points
             order = _match_rows(fx, Xa)
             if order is not None:
@@ -540,10 +559,21 @@ class GaussianProcess:
                 s0[c0:c1] = 1.0
         return mu, np.sqrt(np.maximum(s0, 0.0) * self.signal_variance)
 
-    def fantasy(self) -> Fantasy:
-        """Start a variance-only conditioning of the grid (see :class:`Fantasy`)."""
+    def fantasy(self, subset: ArrayLike | None = None) -> Fantasy:
+        """Start a variance-only conditioning of the grid, or of grid indices ``subset``."""
         self._require_grid()
-        return Fantasy(self, self.version, self._s0.copy())
+        if subset is None:
+            return Fantasy(self, self.version, self._s0.copy())
+        idx = np.asarray(subset, dtype=np.intp).reshape(-1)
+        assert self.grid is not None and self._V is not None
+        return Fantasy(
+            self,
+            self.version,
+            self._s0[idx].copy(),
+            subset=idx,
+            _grid=self.grid[idx],
+            _Vbase=self._V[: self.n, idx],
+        )
 
     # --- hyperparameters ---------------------------------------------------------------
     def log_marginal_likelihood(self, hyper: GPHyperparameters | None = None) -> float:
