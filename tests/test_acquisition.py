@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from palpate.acquisition import EVR, ILSUCB, UCB, LSEAmbiguity, MisclassificationProbability, Straddle, make_acquisition
+from palpate.acquisition import (
+    EVR,
+    ILSUCB,
+    UCB,
+    LSEAmbiguity,
+    MisclassificationProbability,
+    Straddle,
+    make_acquisition,
+)
 from palpate.errors import ConfigError
 
 MU = np.array([0.0, 0.5, 1.0, 2.0])
