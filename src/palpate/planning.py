@@ -273,23 +273,17 @@ def raster_path(workspace: Workspace, *, row_spacing: float = 2e-3, margin: floa
     x0, y0, x1, y1 = x0 + margin, y0 + margin, x1 - margin, y1 - margin
     if x1 <= x0 or y1 <= y0:
         raise ConfigError(f"margin {margin} m leaves no area inside the workspace")
-    if axis == "x":
-        n_rows = int(math.floor((y1 - y0) / row_spacing + 1e-9)) + 1
-        ys = y0 + row_spacing * np.arange(n_rows)
-        pts = []
-        for i, y in enumerate(ys):
-            a, b = (x0, x1) if i % 2 == 0 else (x1, x0)
-            pts += [(a, y), (b, y)]
-    elif axis == "y":
-        n_rows = int(math.floor((x1 - x0) / row_spacing + 1e-9)) + 1
-        xs = x0 + row_spacing * np.arange(n_rows)
-        pts = []
-        for i, x in enumerate(xs):
-            a, b = (y0, y1) if i % 2 == 0 else (y1, y0)
-            pts += [(x, a), (x, b)]
-    else:
+    if axis not in ("x", "y"):
         raise ConfigError(f"axis must be 'x' or 'y'; got {axis!r}")
-    return np.asarray(pts, dtype=np.float64)
+    # Rows along `along`, stepping across `across`; swap back to (x, y) at the end.
+    (a0, a1), (c0, c1) = ((x0, x1), (y0, y1)) if axis == "x" else ((y0, y1), (x0, x1))
+    n_rows = int(math.floor((c1 - c0) / row_spacing + 1e-9)) + 1
+    pts = []
+    for i, c in enumerate(c0 + row_spacing * np.arange(n_rows)):
+        a, b = (a0, a1) if i % 2 == 0 else (a1, a0)
+        pts += [(a, c), (b, c)]
+    out = np.asarray(pts, dtype=np.float64)
+    return out if axis == "x" else out[:, ::-1].copy()
 
 
 def sample_path(waypoints: ArrayLike, spacing: float, *, include_start: bool = True) -> F64:
