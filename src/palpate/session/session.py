@@ -310,7 +310,9 @@ class Session:
         idx = np.asarray(idx, dtype=np.intp)
         return np.asarray(grid[idx]), idx
 
-    def tell(self, points: ArrayLike, values: ArrayLike, *, position: ArrayLike | None = None) -> None:
+    def tell(
+        self, points: ArrayLike, values: ArrayLike, *, position: ArrayLike | None = None, complete: bool = False
+    ) -> None:
         """Give the session measurements ``values`` (m,) at ``points`` (m, 2) metres.
 
         The points of the pending plan, plus any along-path samples, may be told in one
@@ -318,6 +320,9 @@ class Session:
         input (NaN, Inf, wrong shapes, points outside the workspace) raises
         ``DataError``/``GeometryError`` and leaves the session unchanged. ``position`` is
         the probe's position after measuring (defaults to the last point told).
+        ``complete=True`` marks the pending plan as done even though its exact points were
+        not told: a robot reaches each target only within its positioning error, so it
+        tells the measured positions instead.
         """
         try:
             P = as_points(points)
@@ -346,7 +351,7 @@ class Session:
         # Which planned points are now covered?
         if pend is not None:
             told = {p.tobytes() for p in P}
-            remaining = [q for q in pend.plan.points if q.tobytes() not in told]
+            remaining = [] if complete else [q for q in pend.plan.points if q.tobytes() not in told]
             if pend.batch is not None:
                 self._chosen[pend.batch.indices] = True
             if not remaining:

@@ -1,0 +1,219 @@
+"""The robot seam: CRTK names, one protocol, backends chosen by URL.
+
+The names are the ones dVRK users know from the CRTK Python client
+(``measured_cp``, ``setpoint_cp``, ``move_cp(goal).wait()``, ``servo_cp``, ``hold``,
+``enable``, ``home``, the operating state DISABLED / ENABLED / PAUSED / FAULT). Every
+position is in SI metres in the robot's base frame; every time is in seconds on the
+robot's own clock (:meth:`Robot.now`), which is simulated for :class:`SimulatedRobot`
+so tests never sleep for real.
+
+A :class:`Robot` is a context manager: leaving the ``with`` block holds the robot still
+(``hold()``) and closes the connection.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Protocol, runtime_checkable
+from urllib.parse import parse_qsl, urlsplit
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from palpate.errors import ConfigError, SafetyError
+
+__all__ = [
+    "OperatingState",
+    "Pose",
+    "MoveHandle",
+    "Robot",
+    "Command",
+    "open_robot",
+    "MAX_ABS_COORDINATE",
+]
+
+F64 = NDArray[np.float64]
+
+#: Largest absolute coordinate, metres, a robot-frame position may have. A dVRK PSM
+#: reaches a few decimetres around its base; a value above this is a unit mix-up
+#: (millimetres given as metres) and is refused, never scaled (RELIABILITY R4).
+MAX_ABS_COORDINATE = 2.0
+
+
+class OperatingState(str, Enum):
+    """CRTK robot meta-states."""
+
+    DISABLED = "DISABLED"
+    ENABLED = "ENABLED"
+    PAUSED = "PAUSED"
+    FAULT = "FAULT"
+
+
+def _as_position(p: ArrayLike, *, name: str = "position") -> F64:
+    arr = np.asarray(p, dtype=np.float64).reshape(-1)
+    if arr.shape != (3,):
+        raise SafetyError(f"{name} must be 3 coordinates x, y, z in metres; got shape {np.shape(p)}")
+    if not np.all(np.isfinite(arr)):
+        raise SafetyError(f"{name} must be finite; got {arr.tolist()} (refused before any command)")
+    if np.max(np.abs(arr)) > MAX_ABS_COORDINATE:
+        raise SafetyError(
+            f"{name} {arr.tolist()} has a coordinate beyond {MAX_ABS_COORDINATE} m: "
+            "robot positions are in metres (millimetres given by mistake?); refused"
+        )
+    return arr
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A Cartesian tool-tip pose in the robot's base frame.
+
+    ``position`` (3,) metres; ``rotation`` (3, 3) orthonormal; ``timestamp`` seconds on
+    the robot's clock, ``0.0`` meaning invalid data (the CRTK convention, e.g. no tool).
+    """
+
+    position: F64
+    rotation: F64 = field(default_factory=lambda: np.eye(3))
+    timestamp: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", _as_position(self.position))
+        r = np.asarray(self.rotation, dtype=np.float64)
+        if r.shape != (3, 3) or not np.all(np.isfinite(r)):
+            raise SafetyError(f"rotation must be a finite (3, 3) matrix; got shape {r.shape}")
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-3):
+            raise SafetyError("rotation must be orthonormal (R R^T = I within 1e-3)")
+        object.__setattr__(self, "rotation", r)
+        if not math.isfinite(self.timestamp):
+            raise SafetyError(f"timestamp must be finite; got {self.timestamp!r}")
+
+    @property
+    def valid(self) -> bool:
+        return self.timestamp > 0.0
+
+    def with_position(self, position: ArrayLike, *, timestamp: float | None = None) -> Pose:
+        return Pose(np.asarray(position, dtype=np.float64), self.rotation, self.timestamp if timestamp is None else timestamp)
+
+
+@dataclass(frozen=True)
+class Command:
+    """One command a robot received: ``t`` seconds (robot clock), ``name``, ``args``.
+
+    ``accepted`` is False for a command the robot dropped (FAULT, not ready, unreachable),
+    with the reason in ``note``.
+    """
+
+    t: float
+    name: str
+    args: tuple[Any, ...] = ()
+    accepted: bool = True
+    note: str = ""
+
+    MOTION = ("move_cp", "servo_cp", "home")
+
+    @property
+    def is_motion(self) -> bool:
+        return self.name in self.MOTION
+
+
+@runtime_checkable
+class MoveHandle(Protocol):
+    """What ``move_cp`` returns (CRTK ``wait_move_handle``)."""
+
+    def wait(self, timeout: float = 30.0) -> bool:
+        """Block until the move ends; True if it completed, False on timeout or rejection."""
+        ...
+
+    def is_busy(self) -> bool: ...
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """A tool-tip-controlled arm with the CRTK interface (positions in metres)."""
+
+    name: str
+
+    def operating_state(self) -> OperatingState: ...
+
+    def is_homed(self) -> bool: ...
+
+    def enable(self, timeout: float = 5.0) -> bool:
+        """Request ENABLED; True once reached within ``timeout`` seconds."""
+        ...
+
+    def home(self, timeout: float = 30.0) -> bool:
+        """Home the arm (a motion); True once homed within ``timeout`` seconds."""
+        ...
+
+    def measured_cp(self, *, max_age: float | None = None) -> Pose:
+        """Latest measured tool-tip pose; raises ``RobotTimeout`` if older than ``max_age`` s
+        or invalid (timestamp 0)."""
+        ...
+
+    def setpoint_cp(self) -> Pose:
+        """Latest setpoint the controller is tracking."""
+        ...
+
+    def move_cp(self, goal: Pose | ArrayLike) -> MoveHandle:
+        """Start an interpolated move to ``goal`` (a Pose, or a (3,) position in metres)."""
+        ...
+
+    def servo_cp(self, goal: Pose | ArrayLike) -> None:
+        """Send a direct setpoint (no interpolation): small steps only."""
+        ...
+
+    def hold(self) -> None:
+        """Stop where it is (not a motion command)."""
+        ...
+
+    def now(self) -> float:
+        """The robot's clock, seconds."""
+        ...
+
+    def sleep(self, seconds: float) -> None:
+        """Let ``seconds`` pass on the robot's clock."""
+        ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Robot: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+
+def open_robot(url: str, **options: Any) -> Robot:
+    """Open a robot backend by URL.
+
+    * ``sim://`` (or ``sim://PSM1``): :class:`~palpate.robot.sim.SimulatedRobot`; query
+      options (``sim://?position_error=0.001&seed=3``) and keyword ``options`` are passed
+      to its constructor.
+    * ``dvrk://PSM1``: :class:`~palpate.robot.dvrk.DVRKRobot` over ROS 1 CRTK topics
+      (needs rospy; ``ROS_MASTER_URI`` chooses the master).
+    """
+    parts = urlsplit(url)
+    query: dict[str, Any] = {}
+    for k, v in parse_qsl(parts.query):
+        query[k] = _parse_value(v)
+    query.update(options)
+    arm = parts.netloc or parts.path.strip("/") or "PSM1"
+    if parts.scheme == "sim":
+        from palpate.robot.sim import SimulatedRobot
+
+        return SimulatedRobot(name=arm, **query)
+    if parts.scheme == "dvrk":
+        from palpate.robot.dvrk import DVRKRobot
+
+        return DVRKRobot(arm, **query)
+    raise ConfigError(f"unknown robot URL {url!r}; expected sim:// or dvrk://ARM (e.g. dvrk://PSM1)")
+
+
+def _parse_value(v: str) -> Any:
+    for conv in (int, float):
+        try:
+            return conv(v)
+        except ValueError:
+            pass
+    if v.lower() in ("true", "false"):
+        return v.lower() == "true"
+    return v

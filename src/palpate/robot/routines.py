@@ -1,0 +1,283 @@
+"""Palpation routines on a robot: plane registration, raster scan, adaptive session.
+
+These are the thesis's dVRK procedures (sections 2.3 and 3.5):
+
+* :func:`register_plane`: touch the four corners of the region with the probe (contact =
+  deflection above 4 sigma, about 52 um), fit the tissue plane to the contacts by SVD.
+* :func:`raster_scan`: a continuous boustrophedon raster in contact (rows 2 mm apart,
+  5 mm/s, one sample per mm by default).
+* :func:`adaptive_palpation`: an ask/tell :class:`~palpate.session.Session` whose batches
+  are visited by sliding in contact between the points, every along-path sample (one per
+  mm) told to the GP with the planned ones.
+
+Every sample goes to ``sink`` (the session store commits it) before it counts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from palpate.errors import ConfigError, RobotError
+from palpate.geometry import Workspace
+from palpate.planning import raster_path
+from palpate.robot.interface import Robot
+from palpate.robot.safety import PalpationController, Sample, SampleSink
+from palpate.robot.sensing import CONTACT_THRESHOLD, Sensor, TissuePlane
+from palpate.session.session import Session
+
+__all__ = [
+    "Registration",
+    "register_plane",
+    "raster_scan",
+    "raster_points",
+    "adaptive_palpation",
+    "batch_points",
+    "AdaptiveResult",
+]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A registered tissue plane: ``plane``, the four ``contacts`` (4, 3) metres, the RMS
+    distance of the contacts from the plane (m), and the region's ``width`` x ``height``
+    metres (from the commanded corners projected on the plane)."""
+
+    plane: TissuePlane
+    contacts: F64
+    residual: float
+    width: float
+    height: float
+
+    def workspace(self, *, nx: int = 200, ny: int = 200) -> Workspace:
+        return Workspace(self.width, self.height, (0.0, 0.0), nx, ny)
+
+
+def register_plane(
+    robot: Robot,
+    sensor: Sensor,
+    corners: ArrayLike,
+    *,
+    approach: ArrayLike = (0.0, 0.0, 1.0),
+    clearance: float = 5e-3,
+    step: float = 50e-6,
+    speed: float = 2e-3,
+    max_descent: float = 12e-3,
+    contact_threshold: float = CONTACT_THRESHOLD,
+    state_timeout: float = 0.1,
+) -> Registration:
+    """Register the tissue plane from four corner contacts.
+
+    ``corners`` (4, 3) metres: the region's corners in order (origin, +u end, opposite,
+    +v end), on or near the surface; ``approach`` (3,) the outward normal guess. At each
+    corner the probe moves to ``clearance`` above it, descends in ``step`` increments at
+    ``speed`` until the deflection exceeds ``contact_threshold`` (or fails after
+    ``max_descent``), records the measured pose and lifts off. The plane is the SVD fit of
+    the contacts; its in-plane frame is the commanded corners projected on it (origin at
+    corner 0, ``u`` toward corner 1), so the region is the one the operator chose.
+    """
+    C = np.asarray(corners, dtype=np.float64)
+    if C.shape != (4, 3) or not np.all(np.isfinite(C)):
+        raise ConfigError(f"corners must be a finite (4, 3) array in metres; got shape {C.shape}")
+    n0 = np.asarray(approach, dtype=np.float64).reshape(3)
+    n0 = n0 / np.linalg.norm(n0)
+    for name, v in (("clearance", clearance), ("step", step), ("speed", speed), ("max_descent", max_descent)):
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"register_plane: {name} must be > 0 (SI units); got {v!r}")
+    contacts = []
+    for i, c in enumerate(C):
+        above = c + clearance * n0
+        if not robot.move_cp(above).wait(2.0 * clearance / speed + 30.0):
+            raise RobotError(f"registration: move above corner {i} did not complete")
+        sp = robot.setpoint_cp().position
+        found = None
+        n_steps = int(math.ceil((clearance + max_descent) / step))
+        for k in range(1, n_steps + 1):
+            robot.sleep(step / speed)
+            robot.servo_cp(sp - k * step * n0)
+            r = sensor.read(key=2**40 + i * 1_000_000 + k)
+            if r.deflection > contact_threshold:
+                found = robot.measured_cp(max_age=state_timeout).position
+                break
+        if found is None:
+            raise RobotError(
+                f"registration: no contact at corner {i} within {(clearance + max_descent) * 1e3:.1f} mm of descent"
+            )
+        contacts.append(found)
+        if not robot.move_cp(found + clearance * n0).wait(2.0 * clearance / speed + 30.0):
+            raise RobotError(f"registration: lift-off at corner {i} did not complete")
+    P = np.asarray(contacts)
+    centroid = P.mean(axis=0)
+    _, _, vt = np.linalg.svd(P - centroid)
+    n = vt[2] if np.dot(vt[2], n0) > 0 else -vt[2]
+    resid = float(np.sqrt(np.mean(((P - centroid) @ n) ** 2)))
+    proj = C - ((C - centroid) @ n)[:, None] * n
+    plane = TissuePlane(proj[0], proj[1] - proj[0], n)
+    uv, _ = plane.to_tissue(proj)
+    width = float(np.linalg.norm(proj[1] - proj[0]))
+    height = float(abs(uv[3, 1]))
+    return Registration(plane, P, resid, width, height)
+
+
+def raster_points(
+    controller: PalpationController, *, row_spacing: float = 2e-3, spacing: float = 1e-3, centred: bool = True
+) -> tuple[F64, NDArray[np.intp]]:
+    """Commanded sample points (m, 2) of a raster over the controller's workspace and the
+    row (0, 1, ...) each belongs to. Rows run along u, ``row_spacing`` apart, centred in
+    the region when ``centred``."""
+    ws = controller.workspace
+    margin = 0.0
+    if centred:
+        margin = 0.5 * (ws.height - math.floor(ws.height / row_spacing + 1e-9) * row_spacing)
+    way = raster_path(ws, row_spacing=row_spacing, margin=margin)
+    if margin > 0:  # keep the rows' full length along u
+        x0, _, x1, _ = ws.bounds
+        way[:, 0] = np.where(way[:, 0] < (x0 + x1) / 2, x0, x1)
+    pts, tags = controller.slide_points(way, spacing=spacing)
+    rows = np.zeros(len(pts), dtype=np.intp)
+    wp = np.flatnonzero(tags >= 0)
+    # waypoints 2r and 2r+1 bound row r; the samples up to waypoint 2r+1 belong to row r
+    row_of_wp = tags[wp] // 2
+    j = 0
+    for k in range(len(pts)):
+        while j < len(wp) and wp[j] < k:
+            j += 1
+        rows[k] = row_of_wp[min(j, len(wp) - 1)]
+    return pts, rows
+
+
+def raster_scan(
+    controller: PalpationController,
+    *,
+    depth: float,
+    row_spacing: float = 2e-3,
+    speed: float = 5e-3,
+    spacing: float = 1e-3,
+    sink: SampleSink | None = None,
+    resume_at: int = 0,
+) -> list[Sample]:
+    """Continuous raster in contact (thesis baseline); samples from ``resume_at`` on.
+
+    ``depth`` metres of indentation, ``speed`` m/s, ``spacing`` metres between samples.
+    Returns the samples taken by this call (seq = index in the raster).
+    """
+    pts, rows = raster_points(controller, row_spacing=row_spacing, spacing=spacing)
+    if resume_at >= len(pts):
+        return []
+    controller.transit(pts[resume_at], depth)
+    samples = controller.slide(pts[resume_at:], depth=depth, speed=speed, first_seq=resume_at, sink=_with_meta(sink, rows, resume_at))
+    return samples
+
+
+def _with_meta(sink: SampleSink | None, rows: NDArray[np.intp], offset: int) -> SampleSink | None:
+    if sink is None:
+        return None
+
+    def wrapped(s: Sample) -> None:
+        s.meta["batch"] = int(rows[s.seq])
+        s.meta["iteration"] = 0
+        sink(s)
+
+    return wrapped
+
+
+def batch_points(controller: PalpationController, session: Session, *, spacing: float) -> tuple[F64, NDArray[np.intp], F64]:
+    """The pending plan of ``session`` and its commanded sample points: (points (m, 2),
+    waypoint tags (m,), plan points (k, 2)). The slide starts at the plan's start."""
+    plan = session.ask()
+    pts, tags = controller.slide_points(plan.points, spacing=spacing, start=plan.start)
+    return pts, tags, plan.points
+
+
+@dataclass
+class AdaptiveResult:
+    """What :func:`adaptive_palpation` did: all samples (stored and new), the number of
+    batches told, and the path length slid, metres."""
+
+    samples: list[Sample]
+    batches: int
+    path_length: float
+
+
+def adaptive_palpation(
+    session: Session,
+    controller: PalpationController,
+    *,
+    depth: float,
+    speed: float = 5e-3,
+    spacing: float = 1e-3,
+    sink: SampleSink | None = None,
+    recorded: Sequence[Sample] = (),
+) -> AdaptiveResult:
+    """Run ``session`` to completion on the robot (thesis section 3.5).
+
+    Each iteration: ``plan = session.ask()``; slide from the plan's start through its
+    points (in tour order) at ``speed`` m/s and ``depth`` m, sampling every ``spacing``
+    m; pass every sample to ``sink`` (commit) as it is taken; then tell the session all
+    of the batch's valid samples (in contact, inside the workspace) at their measured
+    tissue positions, marking the plan complete.
+
+    ``recorded``: samples already committed by an interrupted run (ordered by seq). They
+    are replayed into the session batch by batch; a batch they cover only partly is
+    continued from its next point (after a transit), so nothing is measured twice.
+    """
+    first_seq = 0
+    all_samples: list[Sample] = []
+    rec = list(recorded)
+    pos = 0
+    batches = 0
+    in_contact = False
+    while not session.done:
+        plan = session.ask()
+        pts, tags = controller.slide_points(plan.points, spacing=spacing, start=plan.start)
+        have = rec[pos : pos + len(pts)]
+        pos += len(have)
+        for s in have:
+            s.meta.setdefault("iteration", plan.iteration)
+        batch = list(have)
+        if len(have) < len(pts):
+            k = len(have)
+            if not in_contact:
+                controller.transit(pts[k] if k > 0 else plan.start, depth)
+                in_contact = True
+            todo_pts = pts[k:]
+            it = plan.iteration
+
+            def tagged(s: Sample, _it: int = it) -> None:
+                s.meta["iteration"] = _it
+                s.meta["batch"] = _it
+                if sink is not None:
+                    sink(s)
+
+            new = controller.slide(
+                todo_pts,
+                depth=depth,
+                speed=speed,
+                tags=tags[k:],
+                first_seq=first_seq + k,
+                sink=tagged,
+            )
+            batch.extend(new)
+        first_seq += len(pts)
+        all_samples.extend(batch)
+        uv, vals = _valid(batch, session.workspace)
+        if len(uv) == 0:
+            raise RobotError(f"batch {plan.iteration} produced no valid sample (no contact?)")
+        session.tell(uv, vals, position=plan.points[-1], complete=True)
+        batches += 1
+    return AdaptiveResult(all_samples, batches, controller.path_length)
+
+
+def _valid(samples: Sequence[Sample], workspace: Workspace) -> tuple[F64, F64]:
+    if not samples:
+        return np.empty((0, 2)), np.empty(0)
+    uv = np.asarray([s.uv for s in samples])
+    v = np.asarray([s.value for s in samples])
+    ok = np.isfinite(v) & workspace.contains(uv, tol=0.0)
+    return uv[ok], v[ok]

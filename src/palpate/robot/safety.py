@@ -1,0 +1,452 @@
+"""Safety limits and the guarded controller every routine moves the robot through.
+
+Limits are refused, never clamped: a target outside the registered workspace, an
+indentation beyond ``max_indentation``, a speed beyond ``max_speed`` or stale robot
+state raises :class:`~palpate.errors.SafetyError` / :class:`~palpate.errors.RobotTimeout`
+naming the limit, and puts the :class:`PalpationController` into its terminal FAULT
+state: it holds the robot once and sends no further motion command (RELIABILITY R1-R8).
+Measurements taken before the fault stay with the caller (the store commits each one
+before it counts).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from palpate.errors import ConfigError, RobotError, RobotTimeout, SafetyError
+from palpate.geometry import Workspace
+from palpate.planning import sample_path
+from palpate.robot.interface import OperatingState, Pose, Robot
+from palpate.robot.sensing import CONTACT_THRESHOLD, ProbeReading, Sensor, TissuePlane
+
+__all__ = ["SafetyLimits", "PalpationController", "Sample", "HARD_STOP", "SPEED_CEILING"]
+
+F64 = NDArray[np.float64]
+
+#: The PALP probe's hard stop (maximum linear displacement), metres (thesis Table 2.1).
+HARD_STOP = 12e-3
+#: Margin kept below the hard stop, metres.
+HARD_STOP_MARGIN = 1e-3
+#: Fastest sliding speed the thesis characterised, m/s (21 mm/s): the ceiling on max_speed.
+SPEED_CEILING = 21e-3
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """The limits a palpation run must state (no implicit defaults: RELIABILITY C2).
+
+    All keyword-only, SI units: ``max_indentation`` metres below the registered surface
+    (< 12 mm hard stop - 1 mm margin); ``max_speed`` m/s (<= 21 mm/s);
+    ``state_timeout`` seconds a ``measured_cp`` may be old; ``goal_tolerance`` metres a
+    reached pose may differ from its goal; ``tracking_tolerance`` metres the measured
+    pose may differ from the setpoint for longer than ``tracking_latency`` seconds;
+    ``safe_height`` metres above the surface for transits (and the highest target
+    allowed); ``contact_threshold`` metres of deflection that means contact (4 sigma).
+    ``boundary_tolerance`` metres: targets this close outside the workspace still count
+    as on its boundary (floating-point slack only). ``allow_over_ceiling`` accepts
+    limits above the built-in ceilings (recorded with the run).
+    """
+
+    max_indentation: float
+    max_speed: float
+    state_timeout: float
+    goal_tolerance: float
+    tracking_tolerance: float
+    tracking_latency: float
+    safe_height: float
+    contact_threshold: float = CONTACT_THRESHOLD
+    boundary_tolerance: float = 1e-9
+    allow_over_ceiling: bool = False
+
+    def __post_init__(self) -> None:
+        for name in (
+            "max_indentation",
+            "max_speed",
+            "state_timeout",
+            "goal_tolerance",
+            "tracking_tolerance",
+            "tracking_latency",
+            "safe_height",
+            "contact_threshold",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"SafetyLimits.{name} must be a positive finite number (SI units); got {v!r}")
+        if not (0 <= self.boundary_tolerance < 1e-3):
+            raise ConfigError(f"SafetyLimits.boundary_tolerance must be in [0, 1 mm); got {self.boundary_tolerance!r}")
+        if not self.allow_over_ceiling:
+            if self.max_indentation > HARD_STOP - HARD_STOP_MARGIN:
+                raise ConfigError(
+                    f"max_indentation {self.max_indentation * 1e3:.2f} mm is beyond the probe's 12 mm hard stop "
+                    f"minus a {HARD_STOP_MARGIN * 1e3:.0f} mm margin; refused (allow_over_ceiling overrides)"
+                )
+            if self.max_speed > SPEED_CEILING:
+                raise ConfigError(
+                    f"max_speed {self.max_speed * 1e3:.1f} mm/s is above the {SPEED_CEILING * 1e3:.0f} mm/s ceiling; "
+                    "refused (allow_over_ceiling overrides)"
+                )
+
+    @classmethod
+    def thesis(cls, **changes: Any) -> SafetyLimits:
+        """The limits of the thesis's dVRK runs, stated explicitly: 8 mm indentation,
+        21 mm/s, 0.1 s state timeout, 3 mm goal and tracking tolerance, 0.1 s tracking
+        latency, 1 cm safe height."""
+        d: dict[str, Any] = dict(
+            max_indentation=8e-3,
+            max_speed=SPEED_CEILING,
+            state_timeout=0.1,
+            goal_tolerance=3e-3,
+            tracking_tolerance=3e-3,
+            tracking_latency=0.1,
+            safe_height=10e-3,
+        )
+        d.update(changes)
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One measurement taken while sliding.
+
+    ``seq`` its index within the run, ``t`` seconds (robot clock), ``position`` (3,)
+    metres (measured, robot frame), ``uv`` (2,) metres in the registered tissue plane,
+    ``depth`` metres below the surface, ``value`` the reading, ``raw`` the raw sample if
+    any, ``deflection`` metres, ``target`` (2,) the commanded tissue point, ``waypoint``
+    the index of the planned point this sample reached (-1 along the path).
+    """
+
+    seq: int
+    t: float
+    position: F64
+    uv: F64
+    depth: float
+    value: float
+    deflection: float
+    target: F64
+    waypoint: int = -1
+    raw: float | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+SampleSink = Callable[[Sample], None]
+
+
+class PalpationController:
+    """Moves ``robot`` over ``plane`` within ``workspace`` and ``limits``; reads ``sensor``.
+
+    States: ``"ready"`` and the terminal ``"fault"`` (``fault_reason`` says why). Once in
+    fault, every motion method raises ``RobotError`` before talking to the robot.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        sensor: Sensor,
+        plane: TissuePlane,
+        workspace: Workspace,
+        limits: SafetyLimits,
+        *,
+        servo_period: float = 0.01,
+    ) -> None:
+        if not (math.isfinite(servo_period) and 0 < servo_period <= 0.1):
+            raise ConfigError(f"servo_period must be in (0, 0.1] s; got {servo_period!r}")
+        self.robot = robot
+        self.sensor = sensor
+        self.plane = plane
+        self.workspace = workspace
+        self.limits = limits
+        self.servo_period = float(servo_period)
+        self.state = "ready"
+        self.fault_reason = ""
+        self.fault_time: float | None = None
+        self.events: list[tuple[float, str, str]] = []
+        self._last_pose: Pose | None = None
+        self._off_track_since: float | None = None
+        self._no_contact_since: float | None = None
+        self._commanded: F64 | None = None  # last commanded tissue point (2,)
+        self.path_length = 0.0
+
+    # --- faults ---------------------------------------------------------------
+    def fault(self, reason: str) -> None:
+        """Enter the terminal FAULT state: hold once, log, never move again."""
+        if self.state == "fault":
+            return
+        self.state = "fault"
+        self.fault_reason = reason
+        self.fault_time = self.robot.now()
+        self.events.append((self.fault_time, "fault", reason))
+        try:
+            self.robot.hold()
+        except Exception as exc:  # the robot may be gone; the fault stands
+            self.events.append((self.robot.now(), "hold_failed", repr(exc)))
+
+    def _require_ready(self) -> None:
+        if self.state == "fault":
+            raise RobotError(f"controller is in FAULT ({self.fault_reason}); no motion is sent")
+        st = self.robot.operating_state()
+        if st is not OperatingState.ENABLED:
+            self._fail(RobotError(f"robot_fault: arm is {st.value}" + _robot_msg(self.robot)))
+        if not self.robot.is_homed():
+            self._fail(RobotError("robot_state: arm is not homed"))
+
+    def _fail(self, exc: Exception) -> None:
+        self.fault(str(exc))
+        raise exc
+
+    # --- checks ------------------------------------------------------------------
+    def check_targets(self, uv: ArrayLike, depth: ArrayLike | float) -> None:
+        """Refuse (SafetyError, FAULT) tissue targets outside the limits; sends nothing."""
+        p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        d = np.broadcast_to(np.asarray(depth, dtype=np.float64), (len(p),))
+        if not np.all(np.isfinite(p)) or not np.all(np.isfinite(d)):
+            i = int(np.argmax(~(np.isfinite(p).all(axis=1) & np.isfinite(d))))
+            self._fail(SafetyError(f"target {i} is not finite ({p[i].tolist()} m, depth {d[i]!r} m); refused"))
+        inside = self.workspace.contains(p, tol=self.limits.boundary_tolerance)
+        if not inside.all():
+            i = int(np.argmin(inside))
+            x0, y0, x1, y1 = self.workspace.bounds
+            self._fail(
+                SafetyError(
+                    f"target {p[i].tolist()} m is outside the registered workspace "
+                    f"[{x0:.4f}, {x1:.4f}] x [{y0:.4f}, {y1:.4f}] m (limit: workspace; units are metres); refused"
+                )
+            )
+        deep = d > self.limits.max_indentation
+        if deep.any():
+            i = int(np.argmax(deep))
+            self._fail(
+                SafetyError(
+                    f"indentation {d[i] * 1e3:.3f} mm exceeds max_indentation {self.limits.max_indentation * 1e3:.3f} mm; refused"
+                )
+            )
+        high = d < -self.limits.safe_height - 1e-12
+        if high.any():
+            i = int(np.argmax(high))
+            self._fail(
+                SafetyError(
+                    f"target {-d[i] * 1e3:.3f} mm above the surface exceeds safe_height {self.limits.safe_height * 1e3:.3f} mm; refused"
+                )
+            )
+
+    def check_speed(self, speed: float) -> None:
+        if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
+            self._fail(SafetyError(f"speed must be a positive finite m/s; got {speed!r}; refused"))
+        if speed > self.limits.max_speed:
+            self._fail(
+                SafetyError(f"speed {speed * 1e3:.3f} mm/s exceeds max_speed {self.limits.max_speed * 1e3:.3f} mm/s; refused")
+            )
+
+    def pose(self) -> Pose:
+        """A fresh measured pose, checked for staleness, validity and jumps (R5)."""
+        try:
+            pose = self.robot.measured_cp(max_age=self.limits.state_timeout)
+        except RobotTimeout as exc:
+            self._fail(RobotTimeout(f"robot_state: {exc}"))
+        if not pose.valid:
+            self._fail(RobotTimeout("robot_state: measured_cp timestamp is 0 (invalid data)"))
+        last = self._last_pose
+        if last is not None and pose.timestamp >= last.timestamp:
+            dt = pose.timestamp - last.timestamp
+            jump = float(np.linalg.norm(pose.position - last.position))
+            allowed = self.limits.max_speed * 2.0 * dt + self.limits.goal_tolerance
+            if jump > allowed:
+                self._fail(
+                    RobotError(
+                        f"robot_state: pose jumped {jump * 1e3:.2f} mm in {dt:.3f} s (more than the speed limit allows)"
+                    )
+                )
+        self._last_pose = pose
+        return pose
+
+    def _track(self, t: float) -> None:
+        """Debounced tracking check: |setpoint - measured| > tolerance for > latency (R8)."""
+        sp = self.robot.setpoint_cp().position
+        m = self.pose().position
+        err = float(np.linalg.norm(sp - m))
+        if err > self.limits.tracking_tolerance:
+            if self._off_track_since is None:
+                self._off_track_since = t
+            elif t - self._off_track_since > self.limits.tracking_latency:
+                self._fail(
+                    RobotError(
+                        f"robot_fault: tracking error {err * 1e3:.2f} mm above {self.limits.tracking_tolerance * 1e3:.2f} mm "
+                        f"for {t - self._off_track_since:.3f} s (latency {self.limits.tracking_latency:.3f} s)"
+                    )
+                )
+        else:
+            self._off_track_since = None
+
+    def _contact(self, reading: ProbeReading, depth: float, t: float) -> None:
+        """No-contact check (R8): commanded into the tissue but no deflection."""
+        if depth > 2 * self.limits.goal_tolerance and not (reading.deflection > self.limits.contact_threshold):
+            if self._no_contact_since is None:
+                self._no_contact_since = t
+            elif t - self._no_contact_since > self.limits.tracking_latency:
+                self._fail(
+                    RobotError(
+                        f"contact: commanded {depth * 1e3:.2f} mm deep but deflection {reading.deflection * 1e6:.1f} um "
+                        f"< {self.limits.contact_threshold * 1e6:.1f} um for {t - self._no_contact_since:.3f} s "
+                        "(no contact or a bad registration)"
+                    )
+                )
+        else:
+            self._no_contact_since = None
+        if reading.deflection > HARD_STOP - HARD_STOP_MARGIN:
+            self._fail(RobotError(f"probe near its hard stop: deflection {reading.deflection * 1e3:.2f} mm"))
+
+    # --- motion ------------------------------------------------------------------------
+    def move_to(self, point: ArrayLike, *, timeout: float | None = None, check: bool = True) -> Pose:
+        """Interpolated move (``move_cp``) to a robot-frame point (3,) m; waits and checks
+        the reached pose against ``goal_tolerance`` (R6)."""
+        self._require_ready()
+        goal = np.asarray(point, dtype=np.float64).reshape(3)
+        if check:
+            uv, d = self.plane.to_tissue(goal)
+            self.check_targets(uv, d)
+        start = self.pose().position
+        dist = float(np.linalg.norm(goal - start))
+        if timeout is None:
+            timeout = 2.0 * dist / self.limits.max_speed + 5.0
+        try:
+            handle = self.robot.move_cp(goal)
+            ok = handle.wait(timeout)
+        except RobotError as exc:
+            self._fail(RobotError(f"move_cp failed: {exc}"))
+        if not ok:
+            st = self.robot.operating_state()
+            why = f"arm is {st.value}{_robot_msg(self.robot)}" if st is not OperatingState.ENABLED else f"not completed within {timeout:.2f} s (rejected or timed out)"
+            self._fail(RobotError(f"move_cp to {goal.tolist()} m {why}"))
+        self._require_ready()
+        pose = self.pose()
+        miss = float(np.linalg.norm(pose.position - goal))
+        if miss > self.limits.goal_tolerance:
+            self._fail(
+                RobotError(f"goal not reached: {miss * 1e3:.2f} mm from the goal (goal_tolerance {self.limits.goal_tolerance * 1e3:.2f} mm)")
+            )
+        return pose
+
+    def transit(self, uv: ArrayLike, depth: float) -> Pose:
+        """Lift to ``safe_height``, move above tissue point ``uv`` (2,), descend to ``depth``."""
+        self._require_ready()
+        target = np.asarray(uv, dtype=np.float64).reshape(2)
+        self.check_targets(target, depth)
+        here = self.pose().position
+        huv, hd = self.plane.to_tissue(here)
+        h = self.limits.safe_height
+        if self.workspace.contains(huv, tol=self.limits.boundary_tolerance)[0] and hd[0] > -h:
+            self.move_to(self.plane.to_robot(huv, -h)[0])
+        self.move_to(self.plane.to_robot(target, -h)[0])
+        pose = self.move_to(self.plane.to_robot(target, depth)[0])
+        self._commanded = target.copy()
+        self._last_pose = pose
+        return pose
+
+    def slide_points(self, waypoints: ArrayLike, *, spacing: float, start: ArrayLike | None = None) -> tuple[F64, NDArray[np.intp]]:
+        """Commanded sample points (m, 2) every ``spacing`` m along the polyline from
+        ``start`` through ``waypoints`` (k, 2), each waypoint included, and for each the
+        waypoint index it reaches (-1 along the way)."""
+        w = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+        s = None if start is None else np.asarray(start, dtype=np.float64).reshape(2)
+        pts: list[F64] = []
+        tags: list[int] = []
+        prev = s
+        for j, q in enumerate(w):
+            if prev is None:
+                seg = q[None, :]
+            else:
+                seg = sample_path(np.vstack([prev, q]), spacing, include_start=False)
+                if len(seg) == 0:
+                    seg = q[None, :]
+            seg = seg.copy()
+            seg[-1] = q
+            pts.append(seg)
+            tags.extend([-1] * (len(seg) - 1) + [j])
+            prev = q
+        if not pts:
+            return np.empty((0, 2)), np.empty(0, dtype=np.intp)
+        return np.vstack(pts), np.asarray(tags, dtype=np.intp)
+
+    def slide(
+        self,
+        points: ArrayLike,
+        *,
+        depth: float,
+        speed: float,
+        tags: ArrayLike | None = None,
+        first_seq: int = 0,
+        sink: SampleSink | None = None,
+    ) -> list[Sample]:
+        """Slide in contact through commanded tissue points (m, 2) at ``speed`` m/s and
+        ``depth`` m, streaming ``servo_cp`` every ``servo_period`` s, and take one sample
+        at each point (seq ``first_seq``, ``first_seq + 1``, ...). ``sink(sample)`` is
+        called for each sample before the next motion (the store commits there).
+
+        The probe must be in contact at the start (after :meth:`transit`). Every target is
+        checked before the first command; any fault stops the slide (the samples already
+        passed to ``sink`` are kept) and raises.
+        """
+        self._require_ready()
+        P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        tg = np.full(len(P), -1, dtype=np.intp) if tags is None else np.asarray(tags, dtype=np.intp)
+        self.check_speed(speed)
+        self.check_targets(P, depth)
+        if self._commanded is None:
+            here, _ = self.plane.to_tissue(self.robot.setpoint_cp().position)
+            self._commanded = here[0]
+        out: list[Sample] = []
+        prev = self._commanded.copy()
+        step_len = speed * self.servo_period
+        for k, q in enumerate(P):
+            seg = float(np.linalg.norm(q - prev))
+            n = max(1, math.ceil(seg / step_len - 1e-9)) if seg > 0 else 0
+            for i in range(1, n + 1):
+                sub = prev + (q - prev) * (i / n)
+                self.robot.sleep(seg / n / speed)
+                self._require_ready()
+                try:
+                    self.robot.servo_cp(self.plane.to_robot(sub, depth)[0])
+                except RobotError as exc:
+                    self._fail(RobotError(f"servo_cp refused: {exc}"))
+                self._track(self.robot.now())
+            self.path_length += seg
+            prev = q
+            self._commanded = q.copy()
+            self._require_ready()
+            pose = self.pose()
+            reading = self.sensor.read(key=first_seq + k)
+            uv, d = self.plane.to_tissue(pose.position)
+            self._contact(reading, depth, pose.timestamp)
+            s = Sample(
+                seq=first_seq + k,
+                t=pose.timestamp,
+                position=pose.position,
+                uv=uv[0],
+                depth=float(d[0]),
+                value=reading.value,
+                deflection=reading.deflection,
+                target=q.copy(),
+                waypoint=int(tg[k]),
+                raw=reading.raw,
+            )
+            if sink is not None:
+                try:
+                    sink(s)
+                except Exception as exc:
+                    self.fault(f"store: {exc}")
+                    raise
+            out.append(s)
+        return out
+
+
+def _robot_msg(robot: Robot) -> str:
+    msg = getattr(robot, "fault_message", "")
+    return f" ({msg})" if msg else ""
