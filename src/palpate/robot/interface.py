@@ -51,13 +51,18 @@ class OperatingState(str, Enum):
     FAULT = "FAULT"
 
 
+_IDENTITY = np.eye(3)
+_IDENTITY.setflags(write=False)
+
+
 def _as_position(p: ArrayLike, *, name: str = "position") -> F64:
-    arr = np.asarray(p, dtype=np.float64).reshape(-1)
+    arr = np.array(p, dtype=np.float64).reshape(-1)
     if arr.shape != (3,):
         raise SafetyError(f"{name} must be 3 coordinates x, y, z in metres; got shape {np.shape(p)}")
-    if not np.all(np.isfinite(arr)):
+    m = max(abs(arr[0]), abs(arr[1]), abs(arr[2]))
+    if not math.isfinite(m):
         raise SafetyError(f"{name} must be finite; got {arr.tolist()} (refused before any command)")
-    if np.max(np.abs(arr)) > MAX_ABS_COORDINATE:
+    if m > MAX_ABS_COORDINATE:
         raise SafetyError(
             f"{name} {arr.tolist()} has a coordinate beyond {MAX_ABS_COORDINATE} m: "
             "robot positions are in metres (millimetres given by mistake?); refused"
@@ -74,15 +79,17 @@ class Pose:
     """
 
     position: F64
-    rotation: F64 = field(default_factory=lambda: np.eye(3))
+    rotation: F64 = field(default_factory=lambda: _IDENTITY)
     timestamp: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _as_position(self.position))
+        if self.rotation is _IDENTITY:
+            return
         r = np.asarray(self.rotation, dtype=np.float64)
         if r.shape != (3, 3) or not np.all(np.isfinite(r)):
             raise SafetyError(f"rotation must be a finite (3, 3) matrix; got shape {r.shape}")
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-3):
+        if np.max(np.abs(r @ r.T - np.eye(3))) > 1e-3:
             raise SafetyError("rotation must be orthonormal (R R^T = I within 1e-3)")
         object.__setattr__(self, "rotation", r)
         if not math.isfinite(self.timestamp):

@@ -25,7 +25,7 @@ from palpate.planning import sample_path
 from palpate.robot.interface import OperatingState, Pose, Robot
 from palpate.robot.sensing import CONTACT_THRESHOLD, ProbeReading, Sensor, TissuePlane
 
-__all__ = ["SafetyLimits", "PalpationController", "Sample", "HARD_STOP", "SPEED_CEILING"]
+__all__ = ["SafetyLimits", "PalpationController", "Sample", "slide_points", "HARD_STOP", "SPEED_CEILING"]
 
 F64 = NDArray[np.float64]
 
@@ -351,29 +351,8 @@ class PalpationController:
         return pose
 
     def slide_points(self, waypoints: ArrayLike, *, spacing: float, start: ArrayLike | None = None) -> tuple[F64, NDArray[np.intp]]:
-        """Commanded sample points (m, 2) every ``spacing`` m along the polyline from
-        ``start`` through ``waypoints`` (k, 2), each waypoint included, and for each the
-        waypoint index it reaches (-1 along the way)."""
-        w = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
-        s = None if start is None else np.asarray(start, dtype=np.float64).reshape(2)
-        pts: list[F64] = []
-        tags: list[int] = []
-        prev = s
-        for j, q in enumerate(w):
-            if prev is None:
-                seg = q[None, :]
-            else:
-                seg = sample_path(np.vstack([prev, q]), spacing, include_start=False)
-                if len(seg) == 0:
-                    seg = q[None, :]
-            seg = seg.copy()
-            seg[-1] = q
-            pts.append(seg)
-            tags.extend([-1] * (len(seg) - 1) + [j])
-            prev = q
-        if not pts:
-            return np.empty((0, 2)), np.empty(0, dtype=np.intp)
-        return np.vstack(pts), np.asarray(tags, dtype=np.intp)
+        """See :func:`slide_points`."""
+        return slide_points(waypoints, spacing=spacing, start=start)
 
     def slide(
         self,
@@ -445,6 +424,33 @@ class PalpationController:
                     raise
             out.append(s)
         return out
+
+
+def slide_points(
+    waypoints: ArrayLike, *, spacing: float, start: ArrayLike | None = None) -> tuple[F64, NDArray[np.intp]]:
+    """Commanded sample points (m, 2) every ``spacing`` m along the polyline from
+    ``start`` through ``waypoints`` (k, 2), each waypoint included, and for each the
+    waypoint index it reaches (-1 along the way)."""
+    w = np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+    s = None if start is None else np.asarray(start, dtype=np.float64).reshape(2)
+    pts: list[F64] = []
+    tags: list[int] = []
+    prev = s
+    for j, q in enumerate(w):
+        if prev is None:
+            seg = q[None, :]
+        else:
+            seg = sample_path(np.vstack([prev, q]), spacing, include_start=False)
+            if len(seg) == 0:
+                seg = q[None, :]
+        seg = seg.copy()
+        seg[-1] = q
+        pts.append(seg)
+        tags.extend([-1] * (len(seg) - 1) + [j])
+        prev = q
+    if not pts:
+        return np.empty((0, 2)), np.empty(0, dtype=np.intp)
+    return np.vstack(pts), np.asarray(tags, dtype=np.intp)
 
 
 def _robot_msg(robot: Robot) -> str:

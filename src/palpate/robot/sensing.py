@@ -59,16 +59,18 @@ class TissuePlane:
         object.__setattr__(self, "origin", o)
         object.__setattr__(self, "normal", n)
         object.__setattr__(self, "x_axis", x)
+        object.__setattr__(self, "_y", np.cross(n, x))
 
     @property
     def y_axis(self) -> F64:
-        return np.cross(self.normal, self.x_axis)
+        """``normal x x_axis`` (3,)."""
+        return self._y  # type: ignore[attr-defined,no-any-return]
 
     def to_robot(self, uv: ArrayLike, depth: ArrayLike | float = 0.0) -> F64:
         """Robot-frame points (m, 3) for tissue points ``uv`` (m, 2) at ``depth`` (m,) metres."""
         p = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        d = np.broadcast_to(np.asarray(depth, dtype=np.float64), (len(p),))
-        return self.origin + p[:, :1] * self.x_axis + p[:, 1:2] * self.y_axis - d[:, None] * self.normal
+        d = np.asarray(depth, dtype=np.float64).reshape(-1, 1)
+        return self.origin + p[:, :1] * self.x_axis + p[:, 1:2] * self.y_axis - d * self.normal
 
     def to_tissue(self, points: ArrayLike) -> tuple[F64, F64]:
         """Tissue coordinates (m, 2) and depth below the surface (m,) of robot points (m, 3)."""

@@ -1,0 +1,74 @@
+"""Stiffness maps from dense samples (raster scans, recordings) and their figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from shapely.geometry.base import BaseGeometry
+
+from palpate.boundary import implicit_level, region
+from palpate.errors import DataError
+from palpate.geometry import Shape, Workspace
+
+__all__ = ["delaunay_map", "map_region", "plot_samples_map"]
+
+F64 = NDArray[np.float64]
+
+
+def delaunay_map(points: ArrayLike, values: ArrayLike, workspace: Workspace) -> F64:
+    """Linear interpolation over the Delaunay triangulation of ``points`` (m, 2) metres
+    (the thesis's raster map), evaluated on ``workspace.grid`` (N,); grid points outside
+    the samples' convex hull take the nearest sample's value."""
+    from scipy.interpolate import griddata
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(v) & np.all(np.isfinite(p), axis=1)
+    if ok.sum() < 3:
+        raise DataError(f"a Delaunay map needs at least 3 finite samples; got {int(ok.sum())}")
+    p, v = p[ok], v[ok]
+    g = workspace.grid
+    mu = griddata(p, v, g, method="linear")
+    out = ~np.isfinite(mu)
+    if out.any():
+        mu[out] = griddata(p, v, g[out], method="nearest")
+    return np.asarray(mu, dtype=np.float64)
+
+
+def map_region(mu: ArrayLike, workspace: Workspace, alpha: float) -> BaseGeometry:
+    """``{mu > h}`` with the thesis's implicit level ``h = min + alpha (max - min)``."""
+    return region(mu, workspace, implicit_level(mu, alpha))
+
+
+def plot_samples_map(
+    path: str | Path,
+    workspace: Workspace,
+    mu: ArrayLike,
+    points: ArrayLike,
+    *,
+    boundary: BaseGeometry | None = None,
+    truth: Shape | None = None,
+    title: str = "",
+) -> Path:
+    """A one-panel PNG: the map (mm axes), the samples, the boundary and the truth."""
+    from palpate.plots import _draw_geometry, _pyplot, plot_map
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(1, 1, figsize=(7, 4.6), constrained_layout=True)
+    plot_map(ax, workspace, np.asarray(mu), title=title or "stiffness map", colorbar_label="reading")
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    kw: dict[str, Any] = {"ms": 1.2 if len(p) > 2000 else 2.5}
+    ax.plot(p[:, 0] * 1e3, p[:, 1] * 1e3, ".", color="k", alpha=0.5, label=f"{len(p)} samples", **kw)
+    if boundary is not None:
+        _draw_geometry(ax, boundary, color="r", lw=1.4, label="estimated boundary")
+    if truth is not None:
+        _draw_geometry(ax, truth.geometry, color="w", lw=1.2, ls="--", label="true boundary")
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
