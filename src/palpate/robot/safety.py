@@ -245,8 +245,9 @@ class PalpationController:
                 SafetyError(f"speed {speed * 1e3:.3f} mm/s exceeds max_speed {self.limits.max_speed * 1e3:.3f} mm/s; refused")
             )
 
-    def pose(self) -> Pose:
-        """A fresh measured pose, checked for staleness, validity and jumps (R5)."""
+    def pose(self, *, check_jump: bool = True) -> Pose:
+        """A fresh measured pose, checked for staleness, validity and (when planning a
+        segment from it, ``check_jump``) for a jump larger than the speed limit allows (R5)."""
         try:
             pose = self.robot.measured_cp(max_age=self.limits.state_timeout)
         except RobotTimeout as exc:
@@ -254,7 +255,7 @@ class PalpationController:
         if not pose.valid:
             self._fail(RobotTimeout("robot_state: measured_cp timestamp is 0 (invalid data)"))
         last = self._last_pose
-        if last is not None and pose.timestamp >= last.timestamp:
+        if check_jump and last is not None and pose.timestamp >= last.timestamp:
             dt = pose.timestamp - last.timestamp
             jump = float(np.linalg.norm(pose.position - last.position))
             allowed = self.limits.max_speed * 2.0 * dt + self.limits.goal_tolerance
@@ -267,15 +268,26 @@ class PalpationController:
         self._last_pose = pose
         return pose
 
-    def _track(self, t: float) -> None:
-        """Debounced tracking check: |setpoint - measured| > tolerance for > latency (R8)."""
+    def _track(self, t: float, sent: F64) -> None:
+        """Debounced tracking check (R8): the robot's setpoint must follow what was sent
+        (a dropped command shows here), and the measured pose the setpoint, each within
+        ``tracking_tolerance``; a deviation longer than ``tracking_latency`` trips."""
         sp = self.robot.setpoint_cp().position
-        m = self.pose().position
-        err = float(np.linalg.norm(sp - m))
+        m = self.pose(check_jump=False).position
+        dropped = float(np.linalg.norm(sp - sent))
+        err = max(float(np.linalg.norm(sp - m)), dropped)
         if err > self.limits.tracking_tolerance:
             if self._off_track_since is None:
                 self._off_track_since = t
             elif t - self._off_track_since > self.limits.tracking_latency:
+                if dropped > self.limits.tracking_tolerance:
+                    note = getattr(self.robot, "last_rejection", "")
+                    self._fail(
+                        RobotError(
+                            f"robot_fault: the setpoint does not follow servo_cp ({dropped * 1e3:.2f} mm behind "
+                            f"for {t - self._off_track_since:.3f} s): commands dropped" + (f" ({note})" if note else "")
+                        )
+                    )
                 self._fail(
                     RobotError(
                         f"robot_fault: tracking error {err * 1e3:.2f} mm above {self.limits.tracking_tolerance * 1e3:.2f} mm "
@@ -374,6 +386,7 @@ class PalpationController:
         passed to ``sink`` are kept) and raises.
         """
         self._require_ready()
+        self.pose()  # fresh, valid and no jump before planning the slide from it (R5)
         P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         tg = np.full(len(P), -1, dtype=np.intp) if tags is None else np.asarray(tags, dtype=np.intp)
         self.check_speed(speed)
@@ -391,16 +404,17 @@ class PalpationController:
                 sub = prev + (q - prev) * (i / n)
                 self.robot.sleep(seg / n / speed)
                 self._require_ready()
+                goal = self.plane.to_robot(sub, depth)[0]
                 try:
-                    self.robot.servo_cp(self.plane.to_robot(sub, depth)[0])
+                    self.robot.servo_cp(goal)
                 except RobotError as exc:
                     self._fail(RobotError(f"servo_cp refused: {exc}"))
-                self._track(self.robot.now())
+                self._track(self.robot.now(), goal)
             self.path_length += seg
             prev = q
             self._commanded = q.copy()
             self._require_ready()
-            pose = self.pose()
+            pose = self.pose(check_jump=False)
             reading = self.sensor.read(key=first_seq + k)
             uv, d = self.plane.to_tissue(pose.position)
             self._contact(reading, depth, pose.timestamp)

@@ -49,9 +49,12 @@ class Faults:
     ``measured_cp`` stops updating (its timestamp freezes). ``invalid_after``: its
     timestamp becomes 0 (invalid data). ``hang_after``: the k-th ``move_cp`` (0-based)
     and later never finish. ``reject_after``: the k-th motion command (0-based) and later
-    are dropped with ``reject_message``. ``tracking_lag``: seconds the tip lags behind the
-    ``servo_cp`` setpoint from ``lag_after`` until ``lag_until``. ``stuck_after``: the tip stops moving
-    (a stuck joint) while setpoints keep arriving.
+    are dropped with ``reject_message``. ``tracking_lag``: time constant, seconds, of a
+    first-order lag of the tip behind the ``servo_cp`` setpoint from ``lag_after`` until
+    ``lag_until`` (at speed v the tip trails by about v * lag). ``stuck_after``: the tip
+    stops moving (a stuck joint) while setpoints keep arriving. ``glitch`` (3,) metres:
+    an offset added to ``measured_cp`` between ``glitch_after`` and ``glitch_until`` (a
+    reading dropout, as the dVRK's pots check sees).
     """
 
     fault_at: float | None = None
@@ -66,9 +69,12 @@ class Faults:
     lag_after: float | None = None
     lag_until: float | None = None
     stuck_after: float | None = None
+    glitch: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    glitch_after: float | None = None
+    glitch_until: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("fault_at", "stale_after", "invalid_after", "lag_after", "lag_until", "stuck_after"):
+        for name in ("fault_at", "stale_after", "invalid_after", "lag_after", "lag_until", "stuck_after", "glitch_after", "glitch_until"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"Faults.{name} must be a time >= 0 s or None; got {v!r}")
@@ -215,7 +221,10 @@ class SimulatedRobot:
         # Power-on pose: somewhere above home, not yet homed.
         self._sp = self.home_position + np.array([0.0, 0.0, 0.01])
         self._sp_time = self._t
-        self._servo_hist: list[tuple[float, F64]] = [(self._t, self._sp.copy())]
+        self._lag_pos: F64 | None = None
+        self._lag_t = self._t
+        self._lag_sp = self._sp.copy()
+        self.last_rejection = ""
         self._move: _Move | None = None
         self._n_motion = 0
         self._n_moves = 0
@@ -309,20 +318,28 @@ class SimulatedRobot:
             return self._sp.copy()
         return p
 
-    def _tracked_setpoint(self) -> F64:
-        """The setpoint the tip follows, after tracking lag."""
+    def _lagging(self) -> bool:
         f = self.faults
-        lagging = (f.lag_after is None or self._t >= f.lag_after) and (f.lag_until is None or self._t < f.lag_until)
-        if self._move is None and f.tracking_lag > 0 and lagging:
-            t_lag = self._t - f.tracking_lag
-            sp = self._servo_hist[0][1]
-            for ti, pi in self._servo_hist:
-                if ti <= t_lag:
-                    sp = pi
-                else:
-                    break
-            return sp.copy()
-        return self._commanded_now()
+        return (
+            f.tracking_lag > 0
+            and (f.lag_after is None or self._t >= f.lag_after)
+            and (f.lag_until is None or self._t < f.lag_until)
+        )
+
+    def _tracked_setpoint(self) -> F64:
+        """The setpoint the tip follows, after the (optional) first-order tracking lag."""
+        sp = self._commanded_now()
+        if not self._lagging():
+            self._lag_pos = None
+            return sp
+        if self._lag_pos is None:
+            self._lag_pos, self._lag_t = sp.copy(), self._t
+        dt = self._t - self._lag_t
+        if dt > 0:
+            self._lag_pos = self._lag_pos + (self._lag_sp - self._lag_pos) * (1.0 - math.exp(-dt / self.faults.tracking_lag))
+            self._lag_t = self._t
+        self._lag_sp = sp.copy()
+        return self._lag_pos.copy()
 
     def true_position(self) -> F64:
         """Where the tool tip really is (m), for simulated sensors."""
@@ -338,6 +355,8 @@ class SimulatedRobot:
     # --- CRTK interface ---------------------------------------------------------------
     def _log(self, name: str, args: tuple[Any, ...] = (), *, accepted: bool = True, note: str = "") -> None:
         self.commands.append(Command(self._t, name, args, accepted, note))
+        if not accepted:
+            self.last_rejection = note
 
     def operating_state(self) -> OperatingState:
         self._check_faults()
@@ -381,7 +400,10 @@ class SimulatedRobot:
                 self._t = save
             pose = self._stale_pose
         else:
-            pose = Pose(self.true_position(), timestamp=self._t)
+            pos = self.true_position()
+            if f.glitch_after is not None and self._t >= f.glitch_after and (f.glitch_until is None or self._t < f.glitch_until):
+                pos = pos + np.asarray(f.glitch, dtype=np.float64)
+            pose = Pose(pos, timestamp=self._t)
         if max_age is not None and self._t - pose.timestamp > max_age:
             raise RobotTimeout(
                 f"{self.name} measured_cp is stale: {self._t - pose.timestamp:.3f} s old, limit {max_age:.3f} s"
@@ -437,6 +459,8 @@ class SimulatedRobot:
         if why:
             self._log("servo_cp", (g.tolist(),), accepted=False, note=why)
             return
+        if self._lagging():
+            self._tracked_setpoint()  # integrate the lag up to now before the setpoint changes
         cur = self._commanded_now()
         dt = self._t - self._sp_time
         step = float(np.linalg.norm(g - cur))
@@ -452,11 +476,6 @@ class SimulatedRobot:
             self._move = None
         self._sp = g.copy()
         self._sp_time = self._t
-        if self.faults.tracking_lag > 0:
-            self._servo_hist.append((self._t, g.copy()))
-            cutoff = self._t - 2 * self.faults.tracking_lag - 1.0
-            while len(self._servo_hist) > 2 and self._servo_hist[1][0] < cutoff:
-                self._servo_hist.pop(0)
         self._check_faults()
 
     def hold(self) -> None:
