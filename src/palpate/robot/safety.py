@@ -401,7 +401,7 @@ class PalpationController:
             seg = float(np.linalg.norm(q - prev))
             n = max(1, math.ceil(seg / step_len - 1e-9)) if seg > 0 else 0
             for i in range(1, n + 1):
-                sub = prev + (q - prev) * (i / n)
+                sub = q if i == n else prev + (q - prev) * (i / n)
                 self.robot.sleep(seg / n / speed)
                 self._require_ready()
                 goal = self.plane.to_robot(sub, depth)[0]

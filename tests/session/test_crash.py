@@ -1,0 +1,148 @@
+"""kill -9 of a running session at random moments (RELIABILITY L1, L2).
+
+A child process runs ``palpate session run|resume --ack`` and prints ``ack SEQ`` after
+each commit; the parent SIGKILLs it after a random number of acknowledgements or at a
+random instant (during imports, registration, replay, GP updates or commits), checks the
+log, and resumes. At least 20 kills; the resumed sessions must end exactly as an
+uninterrupted run with the same seed.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from palpate.session.runner import replay
+from palpate.session.store import SessionStore
+
+REPO = Path(__file__).resolve().parents[2]
+SPEC = [
+    "--grid", "30", "--width-mm", "20", "--height-mm", "20", "--area-cm2", "0.5",
+    "--n-initial", "9", "--iterations", "6", "--batch-size", "4", "--seed", "3",
+]  # fmt: skip
+KILLS = 20
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(REPO / "src"), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "palpate.session.cli", *args]
+
+
+def _comparable(store: SessionStore, sid: str) -> list[tuple]:  # type: ignore[type-arg]
+    return [tuple(v for k, v in zip(r.__dataclass_fields__, r.as_tuple(), strict=False) if k != "t") for r in store.rows(sid)]
+
+
+def _run_until_killed(cmd: list[str], rng: np.random.Generator) -> tuple[int | None, list[int]]:
+    """Start ``cmd``; kill it after a random number of acks or a random delay.
+    Returns (exit code if it finished by itself else None, acked seqs)."""
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
+    assert p.stdout is not None
+    by_time = rng.random() < 0.35
+    deadline = time.monotonic() + (rng.uniform(0.05, 2.0) if by_time else 60.0)
+    want = int(rng.integers(1, 45))
+    acked: list[int] = []
+    buf = b""
+    fd = p.stdout.fileno()
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0 or (not by_time and len(acked) >= want):
+            p.send_signal(signal.SIGKILL)
+            p.wait()
+            # Drain what the child wrote before dying: those acks count too.
+            rest = p.stdout.read() or b""
+            buf += rest
+            acked += [int(x.split()[1]) for x in buf.split(b"\n") if x.startswith(b"ack ")]
+            p.stderr.close()  # type: ignore[union-attr]
+            p.stdout.close()
+            return None, acked
+        r, _, _ = select.select([fd], [], [], min(left, 0.5))
+        if r:
+            chunk = os.read(fd, 65536)
+            if not chunk:  # the child exited by itself
+                code = p.wait()
+                acked += [int(x.split()[1]) for x in buf.split(b"\n") if x.startswith(b"ack ")]
+                err = p.stderr.read().decode()  # type: ignore[union-attr]
+                p.stderr.close()  # type: ignore[union-attr]
+                p.stdout.close()
+                assert code == 0, err
+                return code, acked
+            buf += chunk
+            *lines, buf = buf.split(b"\n")
+            acked += [int(x.split()[1]) for x in lines if x.startswith(b"ack ")]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupted_run(tmp_path: Path) -> None:
+    ref_db = tmp_path / "ref.db"
+    out = subprocess.run(_cli("run", "--db", str(ref_db), "--id", "ref", *SPEC), env=_env(), capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    with SessionStore(ref_db) as ref_store:
+        reference = _comparable(ref_store, "ref")
+        ref_mean = replay(ref_store, "ref").gp.grid_mean.copy()
+    assert len(reference) > 100
+
+    db = tmp_path / "crash.db"
+    rng = np.random.default_rng(20260)
+    kills = 0
+    mid = 0  # kills that landed after the child had committed something
+    finished: list[str] = []
+    victim = 0
+    while kills < KILLS or not finished:
+        sid = f"victim{victim}"
+        with SessionStore(db) as s:
+            exists = sid in {i.id for i in s.sessions()}
+        cmd = _cli("resume", sid, "--db", str(db), "--ack") if exists else _cli("run", "--db", str(db), "--id", sid, "--ack", *SPEC)
+        if kills >= KILLS:  # enough kills: let this one finish
+            code, acked = _run_until_killed(cmd, _NoKill())  # type: ignore[arg-type]
+        else:
+            code, acked = _run_until_killed(cmd, rng)
+        with SessionStore(db) as s:
+            assert s.integrity_check() == "ok"
+            if sid in {i.id for i in s.sessions()}:
+                seqs = [r.seq for r in s.rows(sid)]
+                assert seqs == list(range(len(seqs))), "stored seqs must be contiguous, each exactly once"
+                assert set(acked) <= set(seqs), f"acknowledged but lost: {sorted(set(acked) - set(seqs))[:5]}"
+                # Every committed row is identical to the uninterrupted run's row.
+                assert _comparable(s, sid) == reference[: len(seqs)]
+            else:
+                assert not acked
+        if code is None:
+            kills += 1
+            mid += bool(acked)
+        else:
+            finished.append(sid)
+            victim += 1
+    assert kills >= KILLS
+    assert mid >= KILLS // 2, f"only {mid} of {kills} kills landed mid-session"
+    print(f"kill -9: {kills} kills ({mid} mid-session), {len(finished)} sessions resumed to completion")
+    with SessionStore(db) as s:
+        for sid in finished:
+            info = s.info(sid)
+            assert info.status == "complete"
+            assert _comparable(s, sid) == reference
+            assert np.array_equal(replay(s, sid).gp.grid_mean, ref_mean)
+
+
+class _NoKill:
+    """An rng stand-in that never kills: time mode with a far deadline."""
+
+    def random(self) -> float:
+        return 0.0
+
+    def uniform(self, a: float, b: float) -> float:
+        return 300.0
+
+    def integers(self, a: int, b: int) -> int:
+        return 10**9
