@@ -102,7 +102,12 @@ def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupt
     while kills < KILLS or not finished:
         sid = f"victim{victim}"
         with SessionStore(db) as s:
-            exists = sid in {i.id for i in s.sessions()}
+            status = {i.id: i.status for i in s.sessions()}
+        exists = sid in status
+        if status.get(sid) == "complete":  # killed after its final commit
+            finished.append(sid)
+            victim += 1
+            continue
         cmd = _cli("resume", sid, "--db", str(db), "--ack") if exists else _cli("run", "--db", str(db), "--id", sid, "--ack", *SPEC)
         if kills >= KILLS:  # enough kills: let this one finish
             code, acked = _run_until_killed(cmd, _NoKill())  # type: ignore[arg-type]
