@@ -41,9 +41,16 @@ __all__ = [
     "tumor_shape",
     "sample_to_row",
     "row_to_sample",
+    "PHYSICAL_HORSESHOE",
 ]
 
 F64 = NDArray[np.float64]
+
+#: The physical horseshoe's proportions, read off the phantom's top-view photograph
+#: (``dvrk-recordings/horseshoe_ground_truth.png``: a thick kidney-shaped arc whose arms
+#: are about half as wide as the shape): 12 mm arms over a 200 degree arc; its area is
+#: the thesis's 3.84 cm^2.
+PHYSICAL_HORSESHOE = {"arm_width": 12e-3, "sweep_deg": 200.0}
 
 
 @dataclass(frozen=True)
@@ -144,7 +151,7 @@ def physical_protocol(**changes: Any) -> RunSpec:
 
 def tumor_shape(spec: dict[str, Any], workspace: Workspace) -> Shape:
     """The tumor of a sigmoid tissue spec: ``shape`` ``disk`` (``area`` m^2),
-    ``horseshoe`` (``area``, ``arm_width`` m) or ``wkt`` (``wkt``), at ``center`` (2,) m
+    ``horseshoe`` (``area``, ``arm_width`` m, ``sweep_deg``) or ``wkt`` (``wkt``), at ``center`` (2,) m
     (default: the region's centre)."""
     x0, y0, x1, y1 = workspace.bounds
     c = tuple(spec.get("center", ((x0 + x1) / 2, (y0 + y1) / 2)))
@@ -152,7 +159,13 @@ def tumor_shape(spec: dict[str, Any], workspace: Workspace) -> Shape:
     if kind == "disk":
         return Shape.disk(c, area=float(spec.get("area", 1.84e-4)), name="disk")  # type: ignore[arg-type]
     if kind == "horseshoe":
-        return Shape.horseshoe(c, area=float(spec.get("area", 3.84e-4)), arm_width=float(spec.get("arm_width", 8e-3)), name="horseshoe")  # type: ignore[arg-type]
+        return Shape.horseshoe(
+            c,  # type: ignore[arg-type]
+            area=float(spec.get("area", 3.84e-4)),
+            arm_width=float(spec.get("arm_width", PHYSICAL_HORSESHOE["arm_width"])),
+            sweep_deg=float(spec.get("sweep_deg", PHYSICAL_HORSESHOE["sweep_deg"])),
+            name="horseshoe",
+        )
     if kind == "wkt":
         return Shape.from_wkt(str(spec["wkt"]), name=str(spec.get("name", "wkt")))
     raise ConfigError(f"unknown tumor shape {kind!r}; expected disk, horseshoe or wkt")

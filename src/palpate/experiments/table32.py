@@ -1,0 +1,230 @@
+"""Table 3.2 of the thesis: the physical protocol, on the simulated dVRK.
+
+For each phantom (a 1.84 cm^2 disk and a 3.84 cm^2 horseshoe in a 5.4 x 4.9 cm region)
+one simulated setup is built (robot, tilted phantom, registration from four corner
+contacts, as on the dVRK), then:
+
+* **raster**: a continuous raster in contact, rows 2 mm apart at 5 mm/s, mapped by linear
+  interpolation over the Delaunay triangulation (the thesis's map; the exact GP cannot
+  hold ~10,000 samples on the grid within its memory budget). It is sampled at the
+  thesis's raster density (``raster_spacing``, 1/7 mm: 9,965 samples over its raster),
+  and also at one sample per mm for comparison.
+* **ILS-UCB**: the physical protocol's adaptive session (16 initial points on a uniform
+  grid, 20 batches of 10, alpha = 0.7, gamma = 0.5), sliding between the points at 5 mm/s
+  with every along-path sample (1 per mm) told to the GP; ``trials`` trials differing in
+  the probe's noise.
+
+Reported per method: measurements (and selected points), path length, palpation time
+(simulated clock, at 5 mm/s) and the symmetric-difference error (% of 26.46 cm^2), beside
+the thesis's numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import click
+import numpy as np
+
+from palpate.boundary import evaluate
+from palpate.geometry import Shape, Workspace
+from palpate.gp.model import GPHyperparameters
+from palpate.robot.routines import adaptive_palpation, raster_scan, register_plane
+from palpate.robot.safety import PalpationController, SafetyLimits
+from palpate.robot.sensing import SimulatedProbe, TissuePlane
+from palpate.robot.sim import SimulatedRobot
+from palpate.session.maps import delaunay_map, map_region
+from palpate.session.runner import tumor_shape
+from palpate.session.session import Session, SessionConfig
+from palpate.tissue.model import SigmoidTissue
+
+__all__ = ["THESIS_TABLE32", "Table32Config", "MethodResult", "run_table32", "table32"]
+
+#: Thesis Table 3.2 (symmetric difference, % of 26.46 cm^2) and the counts it quotes.
+THESIS_TABLE32: dict[str, dict[str, Any]] = {
+    "disk": {"raster": 3.60, "raster_n": 9965, "ils_mean": 1.87, "ils_std": 1.25, "ils_trials": [0.92, 2.99, 3.48, 1.01, 0.97]},
+    "horseshoe": {"raster": 3.73, "raster_n": 11774, "ils_mean": 6.76, "ils_std": 1.21, "ils_trials": [5.73, 5.68, 6.67, 7.08, 8.65]},
+}
+
+
+@dataclass(frozen=True)
+class Table32Config:
+    """Options of :func:`run_table32` (SI units).
+
+    ``noise``: probe noise as a fraction of the stiffness range; ``position_error``: the
+    simulated dVRK's RMS positioning error, m; ``grid``: candidate grid per axis.
+    """
+
+    trials: int = 5
+    seed: int = 0
+    grid: int = 100
+    noise: float = 0.05
+    position_error: float = 1e-3
+    speed: float = 5e-3
+    spacing: float = 1e-3
+    raster_spacing: float = 1e-3 / 7
+    row_spacing: float = 2e-3
+    depth: float = 4e-3
+    width: float = 0.054
+    height: float = 0.049
+    iterations: int = 20
+    tumors: tuple[str, ...] = ("disk", "horseshoe")
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.trials, int) and self.trials >= 1):
+            raise click.BadParameter(f"trials must be >= 1; got {self.trials!r}")
+
+
+@dataclass
+class MethodResult:
+    """One method on one phantom (lists over trials)."""
+
+    method: str
+    tumor: str
+    errors: list[float] = field(default_factory=list)
+    measurements: list[int] = field(default_factory=list)
+    selected: list[int] = field(default_factory=list)
+    path_m: list[float] = field(default_factory=list)
+    time_s: list[float] = field(default_factory=list)
+    wall_s: list[float] = field(default_factory=list)
+
+    def mean(self, name: str) -> float:
+        return float(np.mean(getattr(self, name)))
+
+    def std(self, name: str) -> float:
+        v = getattr(self, name)
+        return float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+
+
+def _setup(cfg: Table32Config, tumor: str, probe_seed: int) -> tuple[SimulatedRobot, PalpationController, Shape, Workspace]:
+    phantom = TissuePlane.tilted((-0.027, -0.0245, -0.10), tilt_deg=3.0, yaw_deg=5.0)
+    ws_true = Workspace(cfg.width, cfg.height, (0.0, 0.0), cfg.grid, cfg.grid)
+    area = 1.84e-4 if tumor == "disk" else 3.84e-4
+    shape = tumor_shape({"shape": tumor, "area": area}, ws_true)
+    tissue = SigmoidTissue(shape, ws_true, noise=cfg.noise)
+    robot = SimulatedRobot(position_error=cfg.position_error, seed=cfg.seed)
+    probe = SimulatedProbe(robot, phantom, tissue, seed=probe_seed)
+    assert robot.enable() and robot.home()
+    corners = phantom.to_robot(np.array([(0, 0), (cfg.width, 0), (cfg.width, cfg.height), (0, cfg.height)]), 0.0)
+    reg = register_plane(robot, probe, corners, approach=phantom.normal)
+    ctrl = PalpationController(robot, probe, reg.plane, reg.workspace(nx=cfg.grid, ny=cfg.grid), SafetyLimits.thesis())
+    return robot, ctrl, shape, ctrl.workspace
+
+
+def _raster(cfg: Table32Config, tumor: str, spacing: float, name: str) -> MethodResult:
+    res = MethodResult(name, tumor)
+    t0 = time.perf_counter()
+    robot, ctrl, shape, ws = _setup(cfg, tumor, probe_seed=cfg.seed)
+    ctrl.transit((0.0, 0.0), cfg.depth)
+    t_start = robot.now()
+    samples = raster_scan(ctrl, depth=cfg.depth, row_spacing=cfg.row_spacing, speed=cfg.speed, spacing=spacing)
+    elapsed = robot.now() - t_start
+    uv = np.array([s.uv for s in samples])
+    v = np.array([s.value for s in samples])
+    mu = delaunay_map(uv, v, ws)
+    m = evaluate(map_region(mu, ws, 0.7), shape, ws)
+    res.errors.append(m.error_percent)
+    res.measurements.append(len(samples))
+    res.selected.append(len(samples))
+    res.path_m.append(ctrl.path_length)
+    res.time_s.append(elapsed)
+    res.wall_s.append(time.perf_counter() - t0)
+    return res
+
+
+def _ils(cfg: Table32Config, tumor: str) -> MethodResult:
+    res = MethodResult("ils-ucb", tumor)
+    for trial in range(cfg.trials):
+        t0 = time.perf_counter()
+        robot, ctrl, shape, ws = _setup(cfg, tumor, probe_seed=cfg.seed * 1000 + trial + 1)
+        sc = SessionConfig(
+            algorithm="ils-ucb",
+            gamma=0.5,
+            alpha=0.7,
+            batch_size=10,
+            n_initial=16,
+            initial="grid",
+            iterations=cfg.iterations,
+            hyper=GPHyperparameters(lengthscale=2.5e-3, noise_std=max(cfg.noise, 0.01)),
+            seed=cfg.seed * 1000 + trial,
+        )
+        session = Session(ws, sc)
+        # The first tour starts at the region's corner, where the probe is lowered.
+        ctrl.transit((0.0, 0.0), cfg.depth)
+        t_start = robot.now()
+        out = adaptive_palpation(session, ctrl, depth=cfg.depth, speed=cfg.speed, spacing=cfg.spacing)
+        res.time_s.append(robot.now() - t_start)
+        res.errors.append(session.metrics(shape).error_percent)
+        res.measurements.append(len(out.samples))
+        res.selected.append(sc.n_initial + sc.iterations * sc.batch_size)
+        res.path_m.append(ctrl.path_length)
+        res.wall_s.append(time.perf_counter() - t0)
+    return res
+
+
+def run_table32(cfg: Table32Config | None = None, *, echo: Any = None) -> dict[str, list[MethodResult]]:
+    """Run the protocol for each phantom; returns {tumor: [raster, raster 1/mm, ils-ucb]}."""
+    cfg = cfg or Table32Config()
+    out: dict[str, list[MethodResult]] = {}
+    for tumor in cfg.tumors:
+        rows = [
+            _raster(cfg, tumor, cfg.raster_spacing, "raster"),
+            _raster(cfg, tumor, 1e-3, "raster 1/mm"),
+            _ils(cfg, tumor),
+        ]
+        out[tumor] = rows
+        if echo:
+            echo(f"  {tumor}: done")
+    return out
+
+
+def _fmt(r: MethodResult) -> str:
+    err = f"{r.mean('errors'):.2f}" + (f" +- {r.std('errors'):.2f}" if len(r.errors) > 1 else "")
+    return (
+        f"{r.method:<12} {r.mean('measurements'):>9.0f} {r.mean('selected'):>9.0f} {r.mean('path_m'):>8.2f} "
+        f"{r.mean('time_s'):>9.0f} {err:>14}"
+    )
+
+
+@click.command("table32")
+@click.option("--trials", type=int, default=5, show_default=True, help="ILS-UCB trials per phantom.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--grid", type=int, default=100, show_default=True, help="Candidate grid points per axis.")
+@click.option("--noise", type=float, default=0.05, show_default=True, help="Probe noise, fraction of the stiffness range.")
+@click.option("--position-error-mm", type=float, default=1.0, show_default=True)
+@click.option("--iterations", type=int, default=20, show_default=True)
+@click.option("--json", "as_json", type=click.Path(dir_okay=False), default=None, help="Also write the results as JSON.")
+def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: float, iterations: int, as_json: str | None) -> None:
+    """Thesis Table 3.2 (physical protocol) on the simulated dVRK: raster vs ILS-UCB."""
+    cfg = Table32Config(trials=trials, seed=seed, grid=grid, noise=noise, position_error=position_error_mm * 1e-3, iterations=iterations)
+    click.echo(
+        f"Table 3.2, simulated dVRK: 5.4 x 4.9 cm, alpha 0.7, 5 mm/s, probe noise {noise:.0%}, "
+        f"positioning error {position_error_mm:g} mm, grid {grid}x{grid}, seed {seed}, {trials} ILS-UCB trials"
+    )
+    res = run_table32(cfg, echo=click.echo)
+    ok = True
+    for tumor, rows in res.items():
+        th = THESIS_TABLE32[tumor]
+        click.echo(f"\n{tumor} (error % of {cfg.width * cfg.height * 1e4:.2f} cm^2)")
+        click.echo(f"{'method':<12} {'measured':>9} {'selected':>9} {'path m':>8} {'time s':>9} {'error %':>14}   thesis")
+        raster, _, ils = rows
+        click.echo(_fmt(raster) + f"   {th['raster']:.2f} ({th['raster_n']} measurements)")
+        click.echo(_fmt(rows[1]) + "   -")
+        click.echo(_fmt(ils) + f"   {th['ils_mean']:.2f} +- {th['ils_std']:.2f} (200 selected points)")
+        click.echo("  ILS-UCB trials: " + ", ".join(f"{e:.2f}" for e in ils.errors))
+        checks = {
+            "error no worse than raster": ils.mean("errors") <= raster.mean("errors"),
+            ">= 10x fewer selected points": raster.mean("measurements") >= 10 * ils.mean("selected"),
+            "shorter palpation time": ils.mean("time_s") < raster.mean("time_s"),
+        }
+        for k, v in checks.items():
+            click.echo(f"  [{'ok' if v else 'FAIL'}] ILS-UCB {k}")
+            ok &= v
+    if as_json:
+        with open(as_json, "w") as f:
+            json.dump({"config": {k: v for k, v in asdict(cfg).items()}, "results": {t: [asdict(r) for r in rows] for t, rows in res.items()}, "thesis": THESIS_TABLE32}, f, indent=2)
+    click.echo("\nall claims hold" if ok else "\nsome claims do not hold")
+
