@@ -134,7 +134,7 @@ def raster_points(
     ws = controller.workspace
     margin = 0.0
     if centred:
-        margin = 0.5 * (ws.height - math.floor(ws.height / row_spacing + 1e-9) * row_spacing)
+        margin = max(0.0, 0.5 * (ws.height - math.floor(ws.height / row_spacing + 1e-6) * row_spacing))
     way = raster_path(ws, row_spacing=row_spacing, margin=margin)
     if margin > 0:  # keep the rows' full length along u
         x0, _, x1, _ = ws.bounds

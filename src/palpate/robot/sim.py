@@ -180,7 +180,7 @@ class SimulatedRobot:
     reach_min, reach_max:
         Corners of the reachable box, (3,) metres; a goal outside is rejected ("IK").
     faults:
-        :class:`Faults` to inject.
+        :class:`Faults` to inject (or a dict of its fields, as a URL or run spec gives).
     """
 
     def __init__(
@@ -195,7 +195,7 @@ class SimulatedRobot:
         home_position: ArrayLike = (0.0, 0.0, -0.05),
         reach_min: ArrayLike = (-0.25, -0.25, -0.25),
         reach_max: ArrayLike = (0.25, 0.25, 0.05),
-        faults: Faults | None = None,
+        faults: Faults | dict[str, Any] | None = None,
         start_time: float = 1.0,
     ) -> None:
         for nm, v in (("max_speed", max_speed), ("max_acceleration", max_acceleration), ("move_speed", move_speed)):
@@ -212,7 +212,7 @@ class SimulatedRobot:
         self.home_position = _as_position(home_position, name="home_position")
         self.reach_min = np.asarray(reach_min, dtype=np.float64)
         self.reach_max = np.asarray(reach_max, dtype=np.float64)
-        self.faults = faults or Faults()
+        self.faults = Faults(**faults) if isinstance(faults, dict) else (faults or Faults())
         self.error = ErrorField(self.position_error, self.seed)
         self._t = float(start_time)
         self._state = OperatingState.DISABLED

@@ -1,0 +1,23 @@
+"""Table 3.2 on the simulated dVRK: ILS-UCB vs the raster scan."""
+
+from __future__ import annotations
+
+import pytest
+
+from palpate.experiments.table32 import Table32Config, run_table32
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_ils_ucb_beats_the_raster_with_10x_fewer_points_and_less_time() -> None:
+    res = run_table32(Table32Config(trials=1, seed=0))
+    for tumor, (raster, raster_1mm, ils) in res.items():
+        assert raster.measurements[0] > 9000  # the thesis's raster density
+        assert raster_1mm.measurements[0] == pytest.approx(1400, rel=0.05)
+        assert ils.selected[0] == 216
+        assert ils.mean("errors") <= raster.mean("errors"), tumor
+        assert raster.mean("measurements") >= 10 * ils.mean("selected"), tumor
+        assert ils.mean("time_s") < raster.mean("time_s"), tumor
+        assert ils.mean("errors") < 4.0, tumor
+        # Palpation time is path length at 5 mm/s (plus the servo ramps): consistent.
+        assert ils.time_s[0] == pytest.approx(ils.path_m[0] / 5e-3, rel=0.05)

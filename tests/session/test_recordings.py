@@ -1,0 +1,91 @@
+"""Recorded dVRK sweeps: plane fit, rows, drift and outliers, map, replay as a Tissue."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from palpate.errors import DataError
+from palpate.session.maps import map_region
+from palpate.session.recordings import RecordedTissue, import_recording
+
+REPO = Path(__file__).resolve().parents[2]
+RECORDINGS = Path(os.environ.get("PALPATE_DVRK_RECORDINGS", REPO.parent / "shared" / "data" / "dvrk-recordings"))
+need_data = pytest.mark.skipif(not (RECORDINGS / "exp1.csv").exists(), reason=f"recorded dVRK data not found at {RECORDINGS} (set PALPATE_DVRK_RECORDINGS)")
+
+
+def _synthetic(path: Path, *, drift: float = 300.0, outliers: int = 5, seed: int = 0) -> None:
+    """A tilted raster over a stiff disk, with row drift and spikes, in the sweep format."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    ex, ey = np.array([0.99, 0.1, 0.05]), np.array([-0.1, 0.99, 0.07])
+    o = np.array([0.02, -0.01, -0.1])
+    for r in range(10):
+        for u in np.arange(0, 0.05, 0.2e-3):
+            v = r * 3e-3
+            d = np.hypot(u - 0.025, v - 0.0135)
+            val = 6800 + 2000 / (1 + np.exp((d - 0.006) / 0.0008)) + drift * r + rng.normal(0, 20)
+            p = o + u * ex + v * ey
+            rows.append([val, *p, *np.eye(3).ravel()])
+    a = np.array(rows)
+    idx = rng.choice(len(a), outliers, replace=False)
+    a[idx, 0] += 8000
+    header = "value,x_m,y_m,z_m,r11,r12,r13,r21,r22,r23,r31,r32,r33"
+    np.savetxt(path, a, delimiter=",", header=header, comments="")
+
+
+def test_synthetic_recording_rows_drift_outliers_and_map(tmp_path: Path) -> None:
+    f = tmp_path / "syn.csv"
+    _synthetic(f)
+    rec = import_recording(f)
+    assert rec.info["rows"] == 10
+    assert rec.info["outliers"] >= 5
+    base = [np.quantile(rec.values[(rec.rows == r) & rec.valid], 0.2) for r in range(10)]
+    assert np.ptp(base) < 1.0  # row-to-row drift removed
+    w, h = rec.workspace_extent
+    assert w == pytest.approx(0.05, abs=1e-3) and h == pytest.approx(0.027, abs=1e-3)
+    ws = rec.workspace(nx=80, ny=50)
+    region = map_region(rec.stiffness_map(ws), ws, 0.5)
+    assert region.area == pytest.approx(np.pi * 0.006**2, rel=0.35)
+    t = RecordedTissue.from_recording(rec, ws, noise=0.01)
+    y = t.measure(np.array([[0.025, 0.0135], [0.002, 0.002]]), np.random.default_rng(0))
+    assert y[0] > y[1] + 1000
+
+
+def test_malformed_recordings_are_refused(tmp_path: Path) -> None:
+    f = tmp_path / "bad.csv"
+    f.write_text("value,x_m,y_m\n1,2,3\n")
+    with pytest.raises(DataError, match="z_m"):
+        import_recording(f)
+    f.write_text("value,x_m,y_m,z_m\n" + "1,nan,0,0\n" * 20)
+    with pytest.raises(DataError, match="not finite"):
+        import_recording(f)
+    f.write_text("value,x_m,y_m,z_m\n" + "".join(f"1,{i * 10.0},0,{i}\n" for i in range(20)))
+    with pytest.raises(DataError, match="metres"):
+        import_recording(f)
+
+
+@need_data
+@pytest.mark.parametrize("name", ["exp1", "exp2", "exp4"])
+def test_real_recordings_localise_one_tumor(name: str) -> None:
+    rec = import_recording(RECORDINGS / f"{name}.csv")
+    assert rec.info["rows"] == 10
+    s = rec.info["plane_singular_values_m"]
+    assert s[2] < 0.02 * s[1]  # the sweeps lie on a plane
+    ws = rec.workspace()
+    region = map_region(rec.stiffness_map(ws), ws, 0.7)
+    polys = sorted((g for g in getattr(region, "geoms", [region]) if g.area > 0.05e-4), key=lambda g: -g.area)
+    if name == "exp2":
+        # Known limit: exp2 carries a drift of about 4,000 units between rows and a trend
+        # within some rows; the per-row baseline removes most of it (the boundary area
+        # drops from 9.8 to 4.1 cm^2) but one row stays high and shows as a second region.
+        raw = import_recording(RECORDINGS / f"{name}.csv", detrend=False)
+        raw_region = map_region(raw.stiffness_map(ws), ws, 0.7)
+        assert region.area < 0.5 * raw_region.area
+        assert polys[0].area > 2 * sum(g.area for g in polys[1:])
+    else:
+        assert len(polys) == 1, f"{name}: expected one tumor, got {len(polys)} regions"
+    assert 0.3e-4 < polys[0].area < 8e-4
