@@ -48,7 +48,7 @@ def test_a_fault_in_a_stored_run_marks_it_interrupted_and_keeps_the_samples(tmp_
 
     spec = physical_protocol(width=0.02, height=0.02, nx=30, ny=30, tissue={"kind": "sigmoid", "shape": "disk", "area": 0.5e-4, "noise": 0.02})
     spec = replace(spec, session=replace(spec.session, n_initial=9, iterations=3, batch_size=4),
-                   robot_options={"position_error": 1e-3, "seed": 0, "faults": {"fault_at": 60.0, "fault_message": "watchdog (injected)"}})
+                   robot_options={"position_error": 1e-3, "seed": 0, "faults": {"fault_at": 35.0, "fault_message": "watchdog (injected)"}})
     with SessionStore(tmp_path / "f.db") as store:
         sid = start_run(store, spec)
         with pytest.raises(RobotError, match="watchdog"):
