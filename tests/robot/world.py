@@ -7,7 +7,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from palpate.geometry import Shape, Workspace
-from palpate.robot import Faults, PalpationController, SafetyLimits, SimulatedProbe, SimulatedRobot, TissuePlane
+from palpate.robot import (
+    Faults,
+    PalpationController,
+    SafetyLimits,
+    SimulatedProbe,
+    SimulatedRobot,
+    TissuePlane,
+)
 from palpate.robot.routines import Registration, register_plane
 from palpate.tissue import SigmoidTissue
 

@@ -33,8 +33,8 @@ string string
 
 def _load() -> tuple[Any, Any]:
     try:  # a real crtk_msgs package wins
-        from crtk_msgs.msg import StringStamped as SS  # type: ignore[import-not-found]
-        from crtk_msgs.msg import operating_state as OS  # type: ignore[import-not-found]
+        from crtk_msgs.msg import StringStamped as SS
+        from crtk_msgs.msg import operating_state as OS
 
         return OS, SS
     except ImportError:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 from urllib.parse import parse_qsl, urlsplit
 
@@ -42,7 +42,7 @@ F64 = NDArray[np.float64]
 MAX_ABS_COORDINATE = 2.0
 
 
-class OperatingState(str, Enum):
+class OperatingState(StrEnum):
     """CRTK robot meta-states."""
 
     DISABLED = "DISABLED"

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -50,10 +51,10 @@ def main(argv: list[str] | None = None) -> None:
             start_time=time.time(),
         )
 
-    state = {"robot": fresh(), "handle": None, "frozen": False, "t": time.time()}
+    state: dict[str, Any] = {"robot": fresh(), "handle": None, "frozen": False, "homing": False}
 
     def advance() -> SimulatedRobot:
-        r: SimulatedRobot = state["robot"]  # type: ignore[assignment]
+        r: SimulatedRobot = state["robot"]
         now = time.time()
         if now > r.now():
             r.sleep(now - r.now())

@@ -244,7 +244,7 @@ def adaptive_palpation(
         if len(have) < len(pts):
             k = len(have)
             if not in_contact:
-                controller.transit(pts[k] if k > 0 else plan.start, depth)
+                controller.transit(pts[k] if k > 0 or plan.start is None else plan.start, depth)
                 in_contact = True
             todo_pts = pts[k:]
             it = plan.iteration

@@ -64,7 +64,7 @@ class TissuePlane:
     @property
     def y_axis(self) -> F64:
         """``normal x x_axis`` (3,)."""
-        return self._y  # type: ignore[attr-defined,no-any-return]
+        return self._y  # type: ignore[attr-defined]
 
     def to_robot(self, uv: ArrayLike, depth: ArrayLike | float = 0.0) -> F64:
         """Robot-frame points (m, 3) for tissue points ``uv`` (m, 2) at ``depth`` (m,) metres."""

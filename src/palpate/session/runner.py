@@ -154,13 +154,14 @@ def tumor_shape(spec: dict[str, Any], workspace: Workspace) -> Shape:
     ``horseshoe`` (``area``, ``arm_width`` m, ``sweep_deg``) or ``wkt`` (``wkt``), at ``center`` (2,) m
     (default: the region's centre)."""
     x0, y0, x1, y1 = workspace.bounds
-    c = tuple(spec.get("center", ((x0 + x1) / 2, (y0 + y1) / 2)))
+    cx, cy = spec.get("center", ((x0 + x1) / 2, (y0 + y1) / 2))
+    c = (float(cx), float(cy))
     kind = spec.get("shape", "disk")
     if kind == "disk":
-        return Shape.disk(c, area=float(spec.get("area", 1.84e-4)), name="disk")  # type: ignore[arg-type]
+        return Shape.disk(c, area=float(spec.get("area", 1.84e-4)), name="disk")
     if kind == "horseshoe":
         return Shape.horseshoe(
-            c,  # type: ignore[arg-type]
+            c,
             area=float(spec.get("area", 3.84e-4)),
             arm_width=float(spec.get("arm_width", PHYSICAL_HORSESHOE["arm_width"])),
             sweep_deg=float(spec.get("sweep_deg", PHYSICAL_HORSESHOE["sweep_deg"])),
