@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
 from palpate.acquisition import ACQUISITIONS, Acquisition, make_acquisition
-from palpate.boundary import BoundaryMetrics, evaluate, implicit_level, region
+from palpate.boundary import MIN_CONTRAST, BoundaryMetrics, evaluate, implicit_level, region
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
 from palpate.geometry import Shape, Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
@@ -34,7 +34,8 @@ F64 = NDArray[np.float64]
 class LevelRule(Protocol):
     """Chooses the boundary level ``h`` from a session's current state."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, session: Session) -> float: ...
 
@@ -228,6 +229,7 @@ class Session:
         self._chosen = np.zeros(workspace.nx * workspace.ny, dtype=bool)
         self._pending: _Pending | None = None
         self.history: list[dict[str, Any]] = []
+        self._visited: list[F64] = []
         self.path_length = 0.0
         self._rng = np.random.default_rng(np.random.SeedSequence([self.config.seed, 1]))
 
@@ -241,6 +243,11 @@ class Session:
         """True once the initial design and ``config.iterations`` batches were told."""
         return self.iteration > self.config.iterations
 
+    @property
+    def visited(self) -> F64:
+        """Every told point (m, 2), metres, in the order it was told (the probe's path)."""
+        return np.vstack(self._visited) if self._visited else np.empty((0, 2))
+
     def mean_for_level(self) -> F64:
         """The grid mean the level and region are taken from (hook for detrended models)."""
         return self.gp.grid_mean
@@ -249,6 +256,13 @@ class Session:
         """Current boundary level ``h`` (raises ``NoContrastError`` without contrast)."""
         if self.gp.n == 0:
             raise NoContrastError("no measurements yet: boundary not estimated")
+        y = self.gp.y
+        lo, hi = float(y.min()), float(y.max())
+        if hi - lo <= MIN_CONTRAST * max(1.0, abs(lo), abs(hi)):
+            raise NoContrastError(
+                f"no contrast: all {len(y)} measurements equal {lo:.6g} (probe never in contact, or a phantom "
+                "without contrast): boundary not estimated"
+            )
         return self.level_rule(self)
 
     def region(self) -> BaseGeometry:
@@ -346,6 +360,7 @@ class Session:
         if pend is not None and pend.batch is not None and pend.batch.fantasy is not None and len(P) == len(pend.plan.points):
             fantasy = pend.batch.fantasy
         self.gp.add(P, v, fantasy=fantasy)
+        self._visited.append(P.copy())
         if self.config.fit_hyperparameters and self.gp.n >= 20:
             self.gp.fit_hyperparameters(rng=self.config.seed + self.iteration)
         # Which planned points are now covered?
