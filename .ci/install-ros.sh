@@ -5,7 +5,7 @@
 #   - a .pth file that makes /usr/lib/python3/dist-packages visible in the virtual
 #     environment AFTER its site-packages (never PYTHONPATH, which would shadow the venv);
 #   - pyarrow for Parquet export.
-# Usage: .ci/install-ros.sh [VENV]      (default: $VIRTUAL_ENV, else ./.venv)
+# Usage: .ci/install-ros.sh [VENV]      (default: $VIRTUAL_ENV, else ./.venv; created if missing)
 # Idempotent: re-running changes nothing once everything is in place.
 set -euo pipefail
 
@@ -32,7 +32,12 @@ if [ "${#missing[@]}" -gt 0 ]; then
   done
 fi
 
-if [ ! -x "$PY" ]; then echo "no python at $PY (give the venv as the first argument)" >&2; exit 1; fi
+if [ ! -x "$PY" ]; then
+  # .ci/run calls this before it makes the venv: make it now (python3 -m venv on an
+  # existing venv later keeps what is installed here).
+  echo "creating the virtual environment $VENV"
+  python3 -m venv "$VENV"
+fi
 SITE="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 PTH="$SITE/palpate-ros-dist-packages.pth"
 if [ ! -f "$PTH" ] || [ "$(cat "$PTH")" != "/usr/lib/python3/dist-packages" ]; then
