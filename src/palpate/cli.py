@@ -353,9 +353,13 @@ def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tu
 
 def _register_optional_groups() -> None:
     """Attach the command groups of the other subsystems."""
+    from palpate.experiments.table32 import table32
     from palpate.probe.cli import probe_group
+    from palpate.session.cli import session_group
 
     main.add_command(probe_group)
+    main.add_command(session_group)
+    main.add_command(table32)
 
 
 _register_optional_groups()
