@@ -27,12 +27,17 @@ GP_NOISE_FLOOR = 0.01
 
 @functools.lru_cache(maxsize=32)
 def thesis_tumor(name: str, workspace: Workspace | None = None) -> Shape:
-    """The thesis's ``disk`` or ``horseshoe`` centred in ``workspace`` (cached)."""
+    """The thesis's ``disk`` or ``horseshoe`` centred in ``workspace``, or one of
+    :data:`palpate.experiments.shapes.EXTRA_SHAPES` (cached)."""
     if name == "disk":
         return thesis_disk(workspace)
     if name == "horseshoe":
         return thesis_horseshoe(workspace)
-    raise ConfigError(f"unknown thesis tumor {name!r}; expected 'disk' or 'horseshoe'")
+    from palpate.experiments.shapes import EXTRA_SHAPES, extra_shape
+
+    if name in EXTRA_SHAPES:
+        return extra_shape(name, workspace)
+    raise ConfigError(f"unknown tumor {name!r}; expected 'disk', 'horseshoe' or one of {', '.join(EXTRA_SHAPES)}")
 
 
 def gp_noise_for(noise: float) -> float:

@@ -509,6 +509,13 @@ class GaussianProcess:
         assert self._Hg is not None
         return self._Hg @ self.beta() if self.p else np.zeros(self.n_grid)
 
+    def trend(self, points: ArrayLike) -> F64:
+        """The fitted trend ``H(x) beta`` (m,) at ``points`` (m, 2), metres (zeros without a basis)."""
+        P = as_points(points)
+        if not self.p:
+            return np.zeros(len(P))
+        return _basis(P, self.mean_kind, self._origin, self._span) @ self.beta()
+
     @property
     def grid_variance(self) -> F64:
         """Posterior latent variance (N,) on the grid, y units squared (never negative)."""
@@ -518,6 +525,23 @@ class GaussianProcess:
     @property
     def grid_std(self) -> F64:
         return np.sqrt(self.grid_variance)
+
+    def grid_covariance(self, indices: ArrayLike) -> F64:
+        """Posterior latent covariance (m, m) between grid points ``indices`` (m,), y units squared.
+
+        ``s_f^2 (K0(G, G) - V_G^T V_G)`` from the cached grid rows (beta plugged in, as
+        for :attr:`grid_variance`, whose entries are its diagonal).
+        """
+        self._require_grid()
+        assert self.grid is not None
+        idx = np.asarray(indices, dtype=np.intp).reshape(-1)
+        G = self.grid[idx]
+        C = self.kernel(G, G)
+        if self.n:
+            assert self._V is not None
+            Vg = self._V[: self.n, idx]
+            C -= Vg.T @ Vg
+        return C * self.signal_variance
 
     def predict(self, points: ArrayLike, *, chunk: int | None = None) -> tuple[F64, F64]:
         """Posterior mean and latent standard deviation, each (m,), at ``points`` (m, 2)."""

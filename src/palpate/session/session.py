@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
-from palpate.acquisition import ACQUISITIONS, Acquisition, make_acquisition
+from palpate.acquisition import Acquisition, Schedule, UpdatingAcquisition, make_acquisition, parse_acquisition
 from palpate.boundary import BoundaryMetrics, evaluate, implicit_level, region
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
 from palpate.geometry import Shape, Workspace, as_points
@@ -82,6 +82,20 @@ class SessionConfig:
     when readings are given relative to it (the simulator's ``y_min = 0``); for raw
     readings use ``mean="baseline"`` (a low quantile of the data) or subtract the
     healthy reading first.
+
+    Beyond the thesis (issue 6):
+
+    * ``algorithm`` may be a schedule, ``"ils-ucb:3,misclassification"`` (see
+      :func:`palpate.acquisition.parse_acquisition`).
+    * ``level="plateau"``: the data-driven :class:`palpate.levels.PlateauLevel`, frozen
+      from iteration ``level_freeze_after`` on (``None``: never), refitted once at the
+      end when ``level_refit_final``.
+    * ``bias_aware=True``: the GP gets a linear trend ``[1, x, y] beta`` with a vague
+      prior (universal kriging; implies ``mean="linear"``), and the level, the region
+      and the acquisition use the *detrended* mean ``mu - (H beta - beta_0)``.
+    * Stopping: after any batch, stop once the expected misclassified area falls below
+      ``stop_mm2`` (mm^2); never take more than ``budget`` measurements in all.
+    * ``delta``: the confident sets' level (:mod:`palpate.confidence`).
     """
 
     algorithm: str = "ils-ucb"
@@ -97,10 +111,15 @@ class SessionConfig:
     known_level: float | None = None
     fit_hyperparameters: bool = False
     seed: int = 0
+    bias_aware: bool = False
+    level_freeze_after: int | None = None
+    level_refit_final: bool = False
+    stop_mm2: float | None = None
+    budget: int | None = None
+    delta: float = 0.05
 
     def __post_init__(self) -> None:
-        if self.algorithm not in ACQUISITIONS:
-            raise ConfigError(f"algorithm must be one of {', '.join(ACQUISITIONS)}; got {self.algorithm!r}")
+        parse_acquisition(self.algorithm, gamma=0.5)  # validates names and schedule syntax
         if not (0.0 <= self.gamma <= 1.0):
             raise ConfigError(f"gamma must be in [0, 1]; got {self.gamma!r}")
         if not (0.0 < self.alpha < 1.0):
@@ -113,8 +132,18 @@ class SessionConfig:
             raise ConfigError(f"iterations must be an integer >= 0; got {self.iterations!r}")
         if self.initial not in ("random", "grid"):
             raise ConfigError(f"initial must be 'random' or 'grid'; got {self.initial!r}")
-        if self.level not in ("implicit", "known"):
-            raise ConfigError(f"level must be 'implicit' or 'known'; got {self.level!r}")
+        if self.level not in ("implicit", "known", "plateau"):
+            raise ConfigError(f"level must be 'implicit', 'known' or 'plateau'; got {self.level!r}")
+        if self.bias_aware and self.mean not in ("zero", "linear"):
+            raise ConfigError(f"bias_aware=True uses mean='linear'; got mean={self.mean!r}")
+        if self.level_freeze_after is not None and not (isinstance(self.level_freeze_after, int) and self.level_freeze_after >= 0):
+            raise ConfigError(f"level_freeze_after must be None or an integer >= 0; got {self.level_freeze_after!r}")
+        if self.stop_mm2 is not None and not (isinstance(self.stop_mm2, int | float) and math.isfinite(self.stop_mm2) and self.stop_mm2 > 0):
+            raise ConfigError(f"stop_mm2 must be None or a positive area in mm^2; got {self.stop_mm2!r}")
+        if self.budget is not None and not (isinstance(self.budget, int) and self.budget >= self.n_initial):
+            raise ConfigError(f"budget must be None or an integer >= n_initial ({self.n_initial}); got {self.budget!r}")
+        if not (isinstance(self.delta, int | float) and 0.0 < self.delta < 0.5):
+            raise ConfigError(f"delta must be in (0, 0.5); got {self.delta!r}")
         if self.level == "known" and self.known_level is None:
             raise ConfigError("level='known' needs known_level")
         if not isinstance(self.seed, int):
@@ -122,13 +151,24 @@ class SessionConfig:
         if not isinstance(self.hyper, GPHyperparameters):
             raise ConfigError(f"hyper must be GPHyperparameters; got {type(self.hyper).__name__}")
 
-    def acquisition(self) -> Acquisition:
-        return make_acquisition(self.algorithm, gamma=self.gamma)
+    def acquisition(self) -> Acquisition | Schedule:
+        """A fresh acquisition (or schedule) for one session."""
+        return parse_acquisition(self.algorithm, gamma=self.gamma)
+
+    @property
+    def gp_mean(self) -> MeanBasis:
+        """The GP's mean basis (``"linear"`` when ``bias_aware``)."""
+        return "linear" if self.bias_aware else self.mean
 
     def level_rule(self) -> LevelRule:
+        """A fresh level rule for one session."""
         if self.level == "known":
             assert self.known_level is not None
             return KnownLevel(self.known_level)
+        if self.level == "plateau":
+            from palpate.levels import PlateauLevel
+
+            return PlateauLevel(alpha=self.alpha, freeze_after=self.level_freeze_after, refit_final=self.level_refit_final)
         return ImplicitLevel(self.alpha)
 
     @property
@@ -205,7 +245,7 @@ class Session:
         *,
         start: ArrayLike | None = None,
         level_rule: LevelRule | None = None,
-        acquisition: Acquisition | None = None,
+        acquisition: Acquisition | Schedule | None = None,
         gp: GaussianProcess | None = None,
     ) -> None:
         self.workspace = workspace
@@ -217,7 +257,7 @@ class Session:
         if self.config.n_initial > workspace.nx * workspace.ny:
             raise ConfigError(f"n_initial {self.config.n_initial} is larger than the grid")
         self.gp = gp or GaussianProcess(
-            self.config.hyper, grid=workspace.grid, mean=self.config.mean, bounds=workspace.bounds
+            self.config.hyper, grid=workspace.grid, mean=self.config.gp_mean, bounds=workspace.bounds
         )
         self.acquisition = acquisition or self.config.acquisition()
         self.level_rule = level_rule or self.config.level_rule()
@@ -231,6 +271,8 @@ class Session:
         self._visited: list[F64] = []
         self.path_length = 0.0
         self._rng = np.random.default_rng(np.random.SeedSequence([self.config.seed, 1]))
+        self.stopped: str | None = None
+        self._mfl: tuple[int, F64] | None = None
 
     # --- state ---------------------------------------------------------------------
     @property
@@ -239,8 +281,26 @@ class Session:
 
     @property
     def done(self) -> bool:
-        """True once the initial design and ``config.iterations`` batches were told."""
-        return self.iteration > self.config.iterations
+        """True once the initial design and ``config.iterations`` batches were told, or a
+        stopping rule (``stop_mm2``, ``budget``) fired; ``stopped`` then says why."""
+        if self.iteration > self.config.iterations:
+            return True
+        return self.stopped is not None
+
+    def _check_stop(self) -> None:
+        cfg = self.config
+        if cfg.budget is not None and self.gp.n >= cfg.budget:
+            self.stopped = f"budget of {cfg.budget} measurements reached"
+            return
+        if cfg.stop_mm2 is not None and self.iteration >= 1:
+            from palpate.confidence import expected_misclassified_area
+
+            lvl = self._level_or_none()
+            if lvl is None:
+                return
+            area = expected_misclassified_area(self.mean_for_level(), self.gp.grid_std, lvl, self.workspace.cell_area)
+            if area * 1e6 < cfg.stop_mm2:
+                self.stopped = f"expected misclassified area {area * 1e6:.3f} mm^2 < {cfg.stop_mm2:g} mm^2"
 
     @property
     def visited(self) -> F64:
@@ -248,8 +308,26 @@ class Session:
         return np.vstack(self._visited) if self._visited else np.empty((0, 2))
 
     def mean_for_level(self) -> F64:
-        """The grid mean the level and region are taken from (hook for detrended models)."""
-        return self.gp.grid_mean
+        """The grid mean (N,) the level and region are taken from.
+
+        The posterior mean, or with ``bias_aware`` the detrended mean
+        ``mu - (H beta - beta_0)`` (the fitted tilt removed, its offset kept).
+        """
+        if self._mfl is not None and self._mfl[0] == self.gp.version:
+            return self._mfl[1]
+        mu = self.gp.grid_mean
+        if self.config.bias_aware:
+            mu = mu - (self.gp.grid_trend() - self.gp.beta()[0])
+        mu.setflags(write=False)
+        self._mfl = (self.gp.version, mu)
+        return mu
+
+    def values_for_level(self) -> F64:
+        """The told values (n,), detrended like :meth:`mean_for_level`."""
+        y = np.array(self.gp.y, dtype=np.float64)
+        if self.config.bias_aware and self.gp.n:
+            y = y - (self.gp.trend(self.gp.X) - self.gp.beta()[0])
+        return y
 
     def level(self) -> float:
         """Current boundary level ``h`` (raises ``NoContrastError`` without contrast)."""
@@ -288,13 +366,29 @@ class Session:
             if self.config.batch_size > int(allowed.sum()):
                 raise ConfigError("no candidates left to choose")
             # Without contrast the level is undefined: explore (EVR) until there is one.
-            acq = self.acquisition if lvl is not None else make_acquisition("evr")
-            batch = select_batch(self.gp, acq, lvl if lvl is not None else 0.0, self.config.batch_size, allowed=allowed)
+            acq = self.current_acquisition() if lvl is not None else make_acquisition("evr")
+            h = lvl if lvl is not None else 0.0
+            if isinstance(acq, UpdatingAcquisition):
+                acq.update(self.mean_for_level(), self.gp.grid_std, level=h)
+            size = self.config.batch_size
+            if self.config.budget is not None:
+                size = min(size, self.config.budget - self.gp.n)
+            score_fn = None
+            if self.config.bias_aware:
+                mfl, scale, a = self.mean_for_level(), self.gp.scale, acq
+                score_fn = lambda _mu, sigma: a(mfl, sigma, level=h, scale=scale)  # noqa: E731
+            batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
             kind = "adaptive" if self.iteration > 0 else "initial"
         tour: Tour = plan_tour(batch.points, start=s)
         plan = Plan(points=tour.points, tour_length=tour.length, iteration=self.iteration, kind=kind, start=s, level=lvl)
         self._pending = _Pending(plan, batch)
         return plan
+
+    def current_acquisition(self) -> Acquisition:
+        """The acquisition for the next batch (a schedule's current stage)."""
+        if isinstance(self.acquisition, Schedule):
+            return self.acquisition.at(max(self.iteration, 1))
+        return self.acquisition
 
     def _level_or_none(self) -> float | None:
         try:
@@ -370,6 +464,7 @@ class Session:
                 self.path_length += pend.plan.tour_length
                 self.iteration += 1
                 self._pending = None
+                self._check_stop()
             else:
                 # Partial: keep the rest pending but drop the now-stale fantasy.
                 rest = np.array(remaining)
@@ -392,5 +487,6 @@ class Session:
             "n_measurements": self.gp.n,
             "path_length_m": self.path_length,
             "done": self.done,
+            "stopped": self.stopped,
             "config": self.config.to_dict(),
         }

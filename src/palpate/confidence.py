@@ -1,0 +1,293 @@
+"""Confident inside/outside sets, the margin between them, and a stopping rule.
+
+Besides the point estimate ``{mu > h}``, a surgeon needs what is inside the tumor with
+high probability and what is outside it:
+
+    inside  = {x : mu(x) - z sigma_h(x) > h}
+    outside = {x : mu(x) + z sigma_h(x) < h}
+    margin  = the rest (the band the boundary lies in)
+
+with ``sigma_h(x)^2 = sigma(x)^2 + s_h^2`` (``s_h``: the level's own standard error, 0
+for a known level). ``z`` is chosen so that, under the GP posterior, the *whole* sets are
+right with probability >= 1 - delta (a simultaneous band, not a pointwise one): ``z`` is
+the (1 - delta) quantile of ``max_x |f(x) - mu(x)| / sigma_h(x)`` over the grid points
+that could be misclassified, estimated from joint posterior draws
+(:func:`simultaneous_z`). ``method="pointwise"`` uses ``z = Phi^-1(1 - delta)`` instead
+(each point right with probability 1 - delta; the sets are then too large).
+
+The margin's width is measured along the estimated boundary ``{mu = h}``: at each point
+``p`` of the contour, ``w(p) = dist(p, inside) + dist(p, outside)``; the report gives the
+mean and the maximum of ``w`` in mm.
+
+The stopping rule uses the expected misclassified area
+``E|{f > h} triangle {mu > h}| = sum_x Phi(-|mu(x) - h| / sigma(x)) * cell area``
+(Bect et al. 2012, the integrated misclassification probability).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtr, ndtri
+from shapely.geometry import MultiPolygon
+from shapely.geometry.base import BaseGeometry
+
+from palpate.boundary import region
+from palpate.errors import ConfigError, DataError
+from palpate.geometry import Shape, Workspace
+
+if TYPE_CHECKING:
+    from palpate.gp.model import GaussianProcess
+    from palpate.session.session import Session
+
+__all__ = [
+    "expected_misclassified_area",
+    "simultaneous_z",
+    "ConfidentSets",
+    "confident_sets",
+    "session_confident_sets",
+    "Calibration",
+]
+
+F64 = NDArray[np.float64]
+
+
+def _check_delta(delta: float) -> None:
+    if not (isinstance(delta, int | float) and 0.0 < delta < 0.5):
+        raise ConfigError(f"delta must be in (0, 0.5); got {delta!r}")
+
+
+def expected_misclassified_area(mu: ArrayLike, sigma: ArrayLike, level: float, cell_area: float) -> float:
+    """Expected area, m^2, of the symmetric difference between ``{f > h}`` and ``{mu > h}``.
+
+    ``sum_x Phi(-|mu(x) - h| / sigma(x)) * cell_area`` over the grid; ``mu`` and ``sigma``
+    (N,) in the measurement's units, ``cell_area`` m^2 per grid point. Points with
+    ``sigma = 0`` contribute 0 (0.5 exactly on the level).
+    """
+    m = np.asarray(mu, dtype=np.float64)
+    s = np.asarray(sigma, dtype=np.float64)
+    if m.shape != s.shape:
+        raise DataError(f"mu and sigma must have the same shape; got {m.shape} and {s.shape}")
+    if not (math.isfinite(level) and cell_area > 0):
+        raise DataError(f"level must be finite and cell_area > 0; got {level!r}, {cell_area!r}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = -np.abs(m - level) / s
+    z = np.where(np.isnan(z), 0.0, z)
+    return float(ndtr(z).sum() * cell_area)
+
+
+def simultaneous_z(
+    gp: GaussianProcess,
+    mu: ArrayLike,
+    level: float,
+    *,
+    delta: float = 0.05,
+    level_std: float = 0.0,
+    n_samples: int = 2000,
+    max_points: int = 1500,
+    z_max: float = 6.0,
+    rng: np.random.Generator | int | None = 0,
+) -> float:
+    """The ``z`` of a simultaneous (1 - delta) band on the points that could be misclassified.
+
+    Candidates are the grid points with ``|mu - h| < z_max sigma_h``; at most
+    ``max_points`` of them (the most ambiguous first, then spread by a stride) get a joint
+    posterior draw ``f ~ N(mu, C)`` (``C`` from :meth:`GaussianProcess.grid_covariance`,
+    plus the level's variance ``level_std^2`` as a common shift), and ``z`` is the
+    (1 - delta) quantile over ``n_samples`` draws of ``max |f - mu| / sigma_h``. Never
+    below the pointwise ``Phi^-1(1 - delta / 2)``. Seeded by ``rng``.
+    """
+    _check_delta(delta)
+    m = np.asarray(mu, dtype=np.float64)
+    var = gp.grid_variance
+    sh = np.sqrt(var + level_std**2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.abs(m - level) / sh
+    t = np.where(np.isfinite(t), t, np.inf)
+    cand = np.flatnonzero(t < z_max)
+    z_point = float(ndtri(1.0 - delta / 2.0))
+    if len(cand) == 0:
+        return z_point
+    if len(cand) > max_points:
+        order = cand[np.argsort(t[cand], kind="stable")]
+        keep_first = order[: max_points // 2]
+        rest = order[max_points // 2 :]
+        stride = max(1, len(rest) // (max_points - len(keep_first)))
+        cand = np.concatenate([keep_first, rest[::stride][: max_points - len(keep_first)]])
+    C = gp.grid_covariance(cand)
+    if level_std > 0:
+        C = C + level_std**2
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    w, U = np.linalg.eigh(C)
+    w = np.clip(w, 0.0, None)
+    A = U * np.sqrt(w)
+    draws = gen.standard_normal((len(cand), n_samples))
+    dev = np.abs(A @ draws) / np.maximum(sh[cand], 1e-300)[:, None]
+    zq = float(np.quantile(dev.max(axis=0), 1.0 - delta))
+    return max(zq, z_point)
+
+
+@dataclass(frozen=True)
+class ConfidentSets:
+    """Confident inside/outside sets of a level-set estimate (see the module docstring).
+
+    Attributes
+    ----------
+    inside, outside:
+        shapely (Multi)Polygons: inside (resp. outside) the tumor with probability
+        >= 1 - delta jointly, under the model.
+    margin:
+        The workspace minus both sets: where the boundary lies.
+    z:
+        The band's multiplier on ``sigma_h``.
+    delta:
+        The sets' error probability.
+    method:
+        ``"simultaneous"`` or ``"pointwise"``.
+    mean_width_mm, max_width_mm:
+        Width of the margin along the estimated boundary, mm (``inf`` when a set is empty).
+    margin_area_mm2:
+        Area of the margin, mm^2.
+    """
+
+    inside: BaseGeometry
+    outside: BaseGeometry
+    margin: BaseGeometry
+    z: float
+    delta: float
+    method: str
+    mean_width_mm: float
+    max_width_mm: float
+    margin_area_mm2: float
+
+    def __post_init__(self) -> None:
+        _check_delta(self.delta)
+        if not (self.z > 0 and math.isfinite(self.z)):
+            raise DataError(f"ConfidentSets.z must be positive and finite; got {self.z!r}")
+
+    def check(self, truth: Shape, *, tol_mm2: float = 0.0) -> tuple[bool, bool, float, float]:
+        """Whether ``inside`` lies in ``truth`` and ``outside`` outside it.
+
+        Returns ``(inside_ok, outside_ok, inside_excess_mm2, outside_excess_mm2)``: the
+        excess areas are ``|inside minus truth|`` and ``|outside ∩ truth|`` in mm^2, and a
+        set is ok when its excess is <= ``tol_mm2``.
+        """
+        t = truth.geometry
+        ie = 0.0 if self.inside.is_empty else float(self.inside.difference(t).area) * 1e6
+        oe = 0.0 if self.outside.is_empty else float(self.outside.intersection(t).area) * 1e6
+        return ie <= tol_mm2, oe <= tol_mm2, ie, oe
+
+    def summary(self) -> dict[str, float | str]:
+        """A JSON-friendly summary (areas mm^2, widths mm)."""
+        return {
+            "delta": self.delta,
+            "z": self.z,
+            "method": self.method,
+            "inside_area_mm2": float(self.inside.area) * 1e6,
+            "outside_area_mm2": float(self.outside.area) * 1e6,
+            "margin_area_mm2": self.margin_area_mm2,
+            "mean_width_mm": self.mean_width_mm,
+            "max_width_mm": self.max_width_mm,
+        }
+
+
+def _margin_widths(mu: F64, workspace: Workspace, level: float, inside: BaseGeometry, outside: BaseGeometry,
+                   spacing: float) -> tuple[float, float]:
+    from palpate.levels import isolines
+
+    lines = isolines(mu, workspace, level)
+    if lines.is_empty:
+        return math.inf, math.inf
+    if inside.is_empty or outside.is_empty:
+        return math.inf, math.inf
+    pts = []
+    for ln in getattr(lines, "geoms", [lines]):
+        L = ln.length
+        k = max(2, int(math.ceil(L / spacing)) + 1)
+        pts.append(shapely.line_interpolate_point(ln, np.linspace(0.0, L, k)))
+    p = np.concatenate(pts)
+    w = shapely.distance(inside, p) + shapely.distance(outside, p)
+    return float(np.mean(w)) * 1e3, float(np.max(w)) * 1e3
+
+
+def confident_sets(
+    mu: ArrayLike,
+    sigma: ArrayLike,
+    workspace: Workspace,
+    level: float,
+    *,
+    z: float,
+    delta: float = 0.05,
+    level_std: float = 0.0,
+    method: str = "given",
+    spacing: float = 1e-4,
+) -> ConfidentSets:
+    """Confident sets for grid mean ``mu`` (N,) and latent std ``sigma`` (N,) at level ``h``.
+
+    ``z`` is the band multiplier (see :func:`simultaneous_z`); ``level_std`` the level's
+    standard error (measurement units); ``spacing`` (m) is the step along the boundary at
+    which the margin's width is measured.
+    """
+    m = np.asarray(mu, dtype=np.float64)
+    sh = np.sqrt(np.asarray(sigma, dtype=np.float64) ** 2 + level_std**2)
+    inside = region(m - z * sh, workspace, level)
+    outside = region(-(m + z * sh), workspace, -level)
+    both = shapely.unary_union([g for g in (inside, outside) if not g.is_empty]) if not (inside.is_empty and outside.is_empty) else MultiPolygon()
+    margin = workspace.polygon.difference(both) if not both.is_empty else workspace.polygon
+    mean_w, max_w = _margin_widths(m, workspace, level, inside, outside, spacing)
+    return ConfidentSets(inside, outside, margin, float(z), float(delta), method, mean_w, max_w, float(margin.area) * 1e6)
+
+
+def session_confident_sets(
+    session: Session,
+    *,
+    delta: float | None = None,
+    method: str = "simultaneous",
+    rng: np.random.Generator | int | None = 0,
+) -> ConfidentSets:
+    """Confident sets of a session's current estimate at ``1 - delta`` (config's by default).
+
+    Uses :meth:`Session.mean_for_level` (detrended when bias-aware), the GP's latent std,
+    the session's level, and the level's standard error when the level rule reports one
+    (``level_std_`` of :class:`palpate.levels.PlateauLevel`).
+    """
+    d = session.config.delta if delta is None else delta
+    _check_delta(d)
+    if method not in ("simultaneous", "pointwise"):
+        raise ConfigError(f"method must be 'simultaneous' or 'pointwise'; got {method!r}")
+    mu = session.mean_for_level()
+    h = session.level()
+    s_h = float(getattr(session.level_rule, "level_std_", 0.0) or 0.0)
+    if method == "pointwise":
+        z = float(ndtri(1.0 - d))
+    else:
+        z = simultaneous_z(session.gp, mu, h, delta=d, level_std=s_h, rng=rng)
+    return confident_sets(mu, session.gp.grid_std, session.workspace, h, z=z, delta=d, level_std=s_h, method=method)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """How often confident sets were right over a set of trials.
+
+    ``n`` trials; ``inside_ok``/``outside_ok``/``both_ok`` count the trials whose inside set
+    lay in the tumor, whose outside set lay outside it, and both.
+    """
+
+    n: int
+    inside_ok: int
+    outside_ok: int
+    both_ok: int
+
+    def __post_init__(self) -> None:
+        if not (self.n >= 0 and 0 <= self.both_ok <= min(self.inside_ok, self.outside_ok) <= self.n):
+            raise DataError(f"inconsistent calibration counts: {self!r}")
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of trials with both sets right."""
+        return self.both_ok / self.n if self.n else math.nan

@@ -1,0 +1,386 @@
+"""Level rules: how the boundary level ``h`` of ``{mu > h}`` is chosen.
+
+Three rules share the :class:`palpate.session.LevelRule` protocol (``rule(session) -> h``):
+
+* ``implicit`` (:class:`palpate.session.ImplicitLevel`): the thesis's
+  ``h = min mu + alpha (max mu - min mu)`` over the grid. It has a floor (a horseshoe arm
+  of 4.9 mm never reaches the full upper plateau of a sigmoid of slope 14 /cm, so even a
+  perfect map puts the boundary outward) and breaks at high noise, when the extremes of
+  mu are noise.
+* ``known`` (:class:`palpate.session.KnownLevel`): a user-given level (a calibrated probe).
+* ``plateau`` (:class:`PlateauLevel`): data-driven, needing no knowledge of ``Ymin``,
+  ``Ymax`` or the slope. The observed values are fitted, by robust least squares, with a
+  sigmoid of their signed distance ``d`` to the current boundary estimate,
+
+      y_i ~ low + (high - low) / (1 + exp(-k (d_i - d0))),
+
+  and the level is the midpoint ``(low + high) / 2`` of the two plateaus. Starting from
+  the implicit level, boundary -> distances -> fit -> level is iterated a few times. A
+  degenerate fit (too few samples on one side, no contrast, a slope at its lower bound, a
+  level outside the data) falls back to the implicit level with a
+  :class:`LevelFallbackWarning`.
+
+The plateau model is eq. 3.4 of the thesis with the signed distance to the *estimated*
+boundary standing in for the true one; where the estimate is right, the fit recovers
+``Ymin`` and ``Ymax`` and the midpoint is the true 50 % level. (Otsu's threshold or a
+two-component mixture on y, tried first, fail here with 0.6-6 % error: samples that
+concentrate on the boundary pull both class means inward.)
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
+
+import contourpy
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+from scipy.special import expit
+from shapely.geometry import MultiLineString
+from shapely.geometry.base import BaseGeometry
+
+from palpate.boundary import implicit_level, region
+from palpate.errors import ConfigError, DataError
+from palpate.geometry import Workspace, as_points
+
+if TYPE_CHECKING:
+    from palpate.session.session import Session
+
+__all__ = [
+    "LEVEL_RULES",
+    "LevelFallbackWarning",
+    "PlateauFit",
+    "DegenerateFit",
+    "fit_plateaus",
+    "isolines",
+    "signed_distance_to_level",
+    "PlateauLevel",
+]
+
+F64 = NDArray[np.float64]
+
+#: Names accepted by ``SessionConfig.level``.
+LEVEL_RULES = ("implicit", "known", "plateau")
+
+
+class LevelFallbackWarning(UserWarning):
+    """The data-driven level could not be fitted; the implicit level was used instead."""
+
+
+class DegenerateFit(DataError):
+    """A plateau fit that cannot be trusted (the message says why)."""
+
+
+@dataclass(frozen=True)
+class PlateauFit:
+    """A sigmoid fitted to values against their signed distance to a boundary.
+
+    Attributes
+    ----------
+    low, high:
+        The fitted plateaus (outside and inside), in the values' units.
+    slope:
+        ``k``, 1/m (the sigmoid rises from 12 % to 88 % over ``4 / k`` metres).
+    offset:
+        ``d0``, metres: where the fitted sigmoid crosses the midpoint, relative to the
+        boundary the distances were measured to (positive: the true edge lies inside it).
+    level:
+        The midpoint ``(low + high) / 2``.
+    residual_std:
+        Robust (MAD-based) standard deviation of the residuals, the values' units.
+    n, n_inside, n_outside:
+        Samples used, and how many lie on each side (``d > 0`` / ``d < 0``).
+    level_std:
+        Standard error of ``level`` from the fit's Jacobian, the values' units.
+    """
+
+    low: float
+    high: float
+    slope: float
+    offset: float
+    level: float
+    residual_std: float
+    n: int
+    n_inside: int
+    n_outside: int
+    level_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("low", "high", "slope", "offset", "level", "residual_std"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise DataError(f"PlateauFit.{name} must be finite; got {v!r}")
+
+    def predict(self, distance: ArrayLike) -> F64:
+        """The fitted sigmoid (m,) at signed distances ``distance`` (m,), metres."""
+        d = np.asarray(distance, dtype=np.float64)
+        return self.low + (self.high - self.low) * expit(self.slope * (d - self.offset))
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in asdict(self).items()}
+
+
+def fit_plateaus(
+    distance: ArrayLike,
+    values: ArrayLike,
+    *,
+    slope_bounds: tuple[float, float] = (100.0, 5.0e4),
+    min_samples: int = 8,
+    min_per_side: int = 3,
+    loss: str = "soft_l1",
+) -> PlateauFit:
+    """Robust fit of ``y = low + (high - low) expit(k (d - d0))`` to samples.
+
+    Parameters
+    ----------
+    distance:
+        (n,) signed distances of the samples to a boundary estimate, metres, positive
+        inside.
+    values:
+        (n,) measured values (any units; larger = stiffer).
+    slope_bounds:
+        Bounds on ``k``, 1/m (default: transitions between 40 mm and 0.08 mm wide).
+    min_samples, min_per_side:
+        Fewer samples, or fewer on either side of the boundary, is degenerate.
+    loss:
+        ``scipy.optimize.least_squares`` loss; the default ``soft_l1`` is applied with
+        ``f_scale`` = 1.5 x the MAD-based residual scale of a first plain fit, so that a
+        few outliers do not move the plateaus.
+
+    Returns the :class:`PlateauFit`; raises :class:`DegenerateFit` when the data cannot
+    determine both plateaus.
+    """
+    d = np.asarray(distance, dtype=np.float64).reshape(-1)
+    y = np.asarray(values, dtype=np.float64).reshape(-1)
+    if d.shape != y.shape:
+        raise DataError(f"distance and values must have the same length; got {d.shape} and {y.shape}")
+    if not (np.all(np.isfinite(d)) and np.all(np.isfinite(y))):
+        raise DataError("distance and values must be finite")
+    lo_k, hi_k = slope_bounds
+    if not (0 < lo_k < hi_k and math.isfinite(hi_k)):
+        raise ConfigError(f"slope_bounds must satisfy 0 < lower < upper < inf; got {slope_bounds!r}")
+    n = len(y)
+    n_in, n_out = int((d > 0).sum()), int((d < 0).sum())
+    if n < min_samples:
+        raise DegenerateFit(f"plateau fit needs at least {min_samples} samples; got {n}")
+    if min(n_in, n_out) < min_per_side:
+        raise DegenerateFit(
+            f"plateau fit needs at least {min_per_side} samples on each side of the boundary; "
+            f"got {n_in} inside and {n_out} outside"
+        )
+    spread = float(np.ptp(y))
+    if not spread > 0:
+        raise DegenerateFit(f"no contrast: every value equals {y[0]!r}")
+    dscale = float(np.median(np.abs(d))) or 1e-3
+    k0 = float(np.clip(1.0 / dscale, lo_k * 1.01, hi_k / 1.01))
+    low0 = float(np.median(y[d < 0]))
+    high0 = float(np.median(y[d > 0]))
+    if not high0 > low0:
+        low0, high0 = float(np.quantile(y, 0.1)), float(np.quantile(y, 0.9))
+    dlim = max(float(np.abs(d).max()), 1e-6)
+    x0 = np.array([low0, high0, math.log(k0), 0.0])
+    lb = np.array([-np.inf, -np.inf, math.log(lo_k), -dlim])
+    ub = np.array([np.inf, np.inf, math.log(hi_k), dlim])
+    xs = np.array([spread, spread, 1.0, dscale])
+
+    def resid(t: F64) -> F64:
+        return (t[0] + (t[1] - t[0]) * expit(math.exp(t[2]) * (d - t[3])) - y) / spread
+
+    try:
+        first = least_squares(resid, x0, bounds=(lb, ub), x_scale=xs)
+        r = resid(first.x)
+        mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+        f_scale = max(1.5 * mad, 1e-6)
+        res = least_squares(resid, first.x, bounds=(lb, ub), loss=loss, f_scale=f_scale,
+                            x_scale=xs)
+    except (ValueError, FloatingPointError) as exc:  # pragma: no cover - scipy guards most cases
+        raise DegenerateFit(f"plateau fit failed: {exc}") from exc
+    if not res.success:
+        raise DegenerateFit(f"plateau fit did not converge: {res.message}")
+    low, high, logk, off = (float(v) for v in res.x)
+    k = math.exp(logk)
+    r = resid(res.x) * spread
+    rstd = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+    if not high > low:
+        raise DegenerateFit(f"plateau fit found no step: low {low:.4g} >= high {high:.4g}")
+    if k <= lo_k * 1.02:
+        raise DegenerateFit(f"plateau fit slope {k:.3g} /m is at its lower bound {lo_k:.3g} /m: the plateaus are extrapolated")
+    level = 0.5 * (low + high)
+    if not (float(y.min()) < level < float(y.max())):
+        raise DegenerateFit(f"plateau midpoint {level:.4g} lies outside the data [{y.min():.4g}, {y.max():.4g}]")
+    J = np.asarray(res.jac, dtype=np.float64)
+    try:
+        cov = np.linalg.pinv(J.T @ J) * (rstd / spread) ** 2
+        lstd = 0.5 * math.sqrt(max(float(cov[0, 0] + cov[1, 1] + 2.0 * cov[0, 1]), 0.0))
+    except np.linalg.LinAlgError:  # pragma: no cover
+        lstd = math.inf
+    if not math.isfinite(lstd):
+        raise DegenerateFit("plateau fit's level has no finite standard error")
+    return PlateauFit(low, high, k, off, level, rstd, n, n_in, n_out, lstd)
+
+
+def isolines(mu: ArrayLike, workspace: Workspace, level: float) -> BaseGeometry:
+    """The contour lines ``{mu = level}`` (a shapely MultiLineString, possibly empty).
+
+    ``mu`` is (ny * nx,) on ``workspace.grid`` (row-major in y) or (ny, nx). Unlike the
+    boundary of :func:`palpate.boundary.region`, these lines do not include the
+    workspace border where a region touches it.
+    """
+    z = np.asarray(mu, dtype=np.float64).reshape(workspace.ny, workspace.nx)
+    xs, ys = workspace.axes
+    gen = contourpy.contour_generator(xs, ys, z, line_type=contourpy.LineType.Separate)
+    lines = [ln for ln in gen.lines(level) if len(ln) >= 2]
+    return MultiLineString(lines) if lines else MultiLineString()
+
+
+def signed_distance_to_level(
+    points: ArrayLike,
+    mu: ArrayLike,
+    workspace: Workspace,
+    level: float,
+) -> F64:
+    """Signed distance (m,), metres, from ``points`` (m, 2) to the contour ``{mu = level}``.
+
+    Positive inside ``{mu > level}`` (the region's polygons decide the side); NaN-free:
+    with no contour at all every distance is ``-inf``/``+inf`` by side.
+    """
+    p = as_points(points)
+    reg = region(mu, workspace, level)
+    inside = shapely.contains_xy(reg, p[:, 0], p[:, 1]) if not reg.is_empty else np.zeros(len(p), dtype=bool)
+    lines = isolines(mu, workspace, level)
+    if lines.is_empty:
+        dist = np.full(len(p), np.inf)
+    else:
+        dist = shapely.distance(lines, shapely.points(p))
+    return np.where(inside, dist, -dist)
+
+
+class PlateauLevel:
+    """The data-driven level: the midpoint of a robust sigmoid fit (see the module docstring).
+
+    Parameters
+    ----------
+    alpha:
+        Fraction of the implicit level the iteration starts from (and falls back to).
+    iterations:
+        Boundary -> distances -> fit -> level rounds per call (stops early when the level
+        moves by less than ``tol`` times the observed range).
+    freeze_after:
+        Session iteration from which the level is frozen at the value it has then (the
+        "boundary phase"); ``None`` never freezes.
+    refit_final:
+        When frozen, still refit once the session is done (the reported region uses all
+        the data).
+    warn:
+        Emit :class:`LevelFallbackWarning` on a degenerate fit with at least
+        ``min_samples`` samples (with fewer the implicit level is used silently: every
+        session starts that way).
+    min_samples:
+        Samples needed before a fit is tried.
+
+    Learned state (sklearn style, trailing underscore): ``level_``, ``fit_`` (the last
+    :class:`PlateauFit` or None), ``fallback_reason_`` (why the last call fell back, or
+    None), ``frozen_`` (the frozen level or None).
+    """
+
+    name = "plateau"
+
+    def __init__(
+        self,
+        *,
+        alpha: float = 0.5,
+        iterations: int = 3,
+        freeze_after: int | None = None,
+        refit_final: bool = False,
+        tol: float = 1e-4,
+        warn: bool = True,
+        min_samples: int = 12,
+    ) -> None:
+        if not (0.0 < alpha < 1.0):
+            raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
+        if not (isinstance(iterations, int) and iterations >= 1):
+            raise ConfigError(f"iterations must be an integer >= 1; got {iterations!r}")
+        if freeze_after is not None and not (isinstance(freeze_after, int) and freeze_after >= 0):
+            raise ConfigError(f"freeze_after must be None or an integer >= 0; got {freeze_after!r}")
+        if not (tol >= 0 and math.isfinite(tol)):
+            raise ConfigError(f"tol must be >= 0; got {tol!r}")
+        if not (isinstance(min_samples, int) and min_samples >= 4):
+            raise ConfigError(f"min_samples must be an integer >= 4; got {min_samples!r}")
+        self.alpha = float(alpha)
+        self.iterations = iterations
+        self.freeze_after = freeze_after
+        self.refit_final = refit_final
+        self.tol = float(tol)
+        self.warn = warn
+        self.min_samples = min_samples
+        self.level_: float | None = None
+        self.fit_: PlateauFit | None = None
+        self.fallback_reason_: str | None = None
+        self.frozen_: float | None = None
+        self.level_std_: float = 0.0
+        self._key: tuple[int, int] | None = None
+
+    def __repr__(self) -> str:
+        return (f"PlateauLevel(alpha={self.alpha}, iterations={self.iterations}, "
+                f"freeze_after={self.freeze_after}, refit_final={self.refit_final})")
+
+    def __call__(self, session: Session) -> float:
+        key = (session.gp.version, session.iteration)
+        if self._key == key and self.level_ is not None:
+            return self.level_
+        if self.frozen_ is not None and not (self.refit_final and session.done):
+            self.level_ = self.frozen_
+        else:
+            self.level_ = self.compute(session.mean_for_level(), session.workspace,
+                                       session.gp.X, session.values_for_level())
+            if (self.freeze_after is not None and session.iteration >= self.freeze_after
+                    and self.frozen_ is None and self.fit_ is not None):
+                self.frozen_ = self.level_
+        self._key = key
+        return self.level_
+
+    def compute(self, mu: ArrayLike, workspace: Workspace, X: ArrayLike, y: ArrayLike) -> float:
+        """The plateau level for grid mean ``mu`` (N,) and samples ``y`` (n,) at ``X`` (n, 2).
+
+        Updates ``fit_`` and ``fallback_reason_``; never raises for a degenerate fit (it
+        falls back to the implicit level), only ``NoContrastError`` for a flat map.
+        """
+        m = np.asarray(mu, dtype=np.float64)
+        h0 = implicit_level(m, self.alpha)
+        P = as_points(X, name="X")
+        v = np.asarray(y, dtype=np.float64).reshape(-1)
+        self.fit_ = None
+        self.fallback_reason_ = None
+        self.level_std_ = 0.0
+        if len(v) < self.min_samples:
+            self.fallback_reason_ = f"{len(v)} samples < min_samples {self.min_samples}"
+            return h0
+        h = h0
+        fit: PlateauFit | None = None
+        lo, hi = float(m.min()), float(m.max())
+        try:
+            for _ in range(self.iterations):
+                d = signed_distance_to_level(P, m, workspace, h)
+                if not np.all(np.isfinite(d)):
+                    raise DegenerateFit(f"the mean has no contour at level {h:.4g}")
+                fit = fit_plateaus(d, v)
+                if not (lo < fit.level < hi):
+                    raise DegenerateFit(f"plateau midpoint {fit.level:.4g} lies outside the mean's range [{lo:.4g}, {hi:.4g}]")
+                moved = abs(fit.level - h)
+                h = fit.level
+                if moved <= self.tol * max(float(np.ptp(v)), 1e-300):
+                    break
+        except DegenerateFit as exc:
+            self.fallback_reason_ = str(exc)
+            if self.warn:
+                warnings.warn(f"plateau level: {exc}; using the implicit level (alpha = {self.alpha})",
+                              LevelFallbackWarning, stacklevel=3)
+            return h0
+        self.fit_ = fit
+        assert fit is not None
+        self.level_std_ = fit.level_std
+        return h
