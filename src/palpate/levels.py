@@ -281,6 +281,19 @@ class PlateauLevel:
         session starts that way).
     min_samples:
         Samples needed before a fit is tried.
+    keep_best:
+        Keep, across calls, the fit whose level has the smallest standard error
+        (``level_std``), replacing it only by a fit at least as well determined (within
+        ``keep_best_slack`` times its standard error). Adaptive samples crowd the current
+        boundary and can leave the inner plateau to extrapolation; a fit that grows less
+        certain as data arrive is then drifting with its own boundary, and the better
+        determined earlier level is kept.
+    keep_best_slack:
+        Factor on the best standard error a new fit may reach and still replace it.
+    max_inside_fraction:
+        A level whose region ``{mu > h}`` covers more of the grid than this is degenerate
+        (the fit has found noise, not a stiff inclusion: the search region is assumed to
+        be chosen around the tumor, with more healthy tissue than tumor).
 
     Learned state (sklearn style, trailing underscore): ``level_``, ``fit_`` (the last
     :class:`PlateauFit` or None), ``fallback_reason_`` (why the last call fell back, or
@@ -299,6 +312,9 @@ class PlateauLevel:
         tol: float = 1e-4,
         warn: bool = True,
         min_samples: int = 12,
+        max_inside_fraction: float = 0.5,
+        keep_best: bool = False,
+        keep_best_slack: float = 1.25,
     ) -> None:
         if not (0.0 < alpha < 1.0):
             raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
@@ -310,6 +326,14 @@ class PlateauLevel:
             raise ConfigError(f"tol must be >= 0; got {tol!r}")
         if not (isinstance(min_samples, int) and min_samples >= 4):
             raise ConfigError(f"min_samples must be an integer >= 4; got {min_samples!r}")
+        if not (0.0 < max_inside_fraction <= 1.0):
+            raise ConfigError(f"max_inside_fraction must be in (0, 1]; got {max_inside_fraction!r}")
+        self.max_inside_fraction = float(max_inside_fraction)
+        self.keep_best = bool(keep_best)
+        if not (keep_best_slack >= 1.0 and math.isfinite(keep_best_slack)):
+            raise ConfigError(f"keep_best_slack must be >= 1; got {keep_best_slack!r}")
+        self.keep_best_slack = float(keep_best_slack)
+        self.best_: PlateauFit | None = None
         self.alpha = float(alpha)
         self.iterations = iterations
         self.freeze_after = freeze_after
@@ -337,6 +361,14 @@ class PlateauLevel:
         else:
             self.level_ = self.compute(session.mean_for_level(), session.workspace,
                                        session.gp.X, session.values_for_level())
+            if self.keep_best and self.fit_ is not None:
+                if self.best_ is None or self.fit_.level_std <= self.keep_best_slack * self.best_.level_std:
+                    self.best_ = self.fit_
+                self.level_ = self.best_.level
+                self.level_std_ = self.best_.level_std
+            elif self.keep_best and self.best_ is not None:
+                self.level_ = self.best_.level
+                self.level_std_ = self.best_.level_std
             if (self.freeze_after is not None and session.iteration >= self.freeze_after
                     and self.frozen_ is None and self.fit_ is not None):
                 self.frozen_ = self.level_
@@ -370,6 +402,12 @@ class PlateauLevel:
                 fit = fit_plateaus(d, v)
                 if not (lo < fit.level < hi):
                     raise DegenerateFit(f"plateau midpoint {fit.level:.4g} lies outside the mean's range [{lo:.4g}, {hi:.4g}]")
+                frac = float(np.mean(m > fit.level))
+                if frac > self.max_inside_fraction:
+                    raise DegenerateFit(
+                        f"the plateau level {fit.level:.4g} puts {frac:.0%} of the region inside "
+                        f"(more than max_inside_fraction {self.max_inside_fraction:.0%}): the fit found noise"
+                    )
                 moved = abs(fit.level - h)
                 h = fit.level
                 if moved <= self.tol * max(float(np.ptp(v)), 1e-300):

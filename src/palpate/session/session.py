@@ -114,6 +114,7 @@ class SessionConfig:
     bias_aware: bool = False
     level_freeze_after: int | None = None
     level_refit_final: bool = False
+    level_keep_best: bool = False
     stop_mm2: float | None = None
     budget: int | None = None
     delta: float = 0.05
@@ -168,7 +169,8 @@ class SessionConfig:
         if self.level == "plateau":
             from palpate.levels import PlateauLevel
 
-            return PlateauLevel(alpha=self.alpha, freeze_after=self.level_freeze_after, refit_final=self.level_refit_final)
+            return PlateauLevel(alpha=self.alpha, freeze_after=self.level_freeze_after, refit_final=self.level_refit_final,
+                                keep_best=self.level_keep_best)
         return ImplicitLevel(self.alpha)
 
     @property
