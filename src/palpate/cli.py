@@ -84,9 +84,22 @@ def main() -> None:
 # --- shared options -------------------------------------------------------------------
 def _session_options(f: Callable[..., Any]) -> Callable[..., Any]:
     opts = [
-        click.option("--algorithm", "-a", default="ils-ucb", show_default=True,
-                     type=click.Choice(["evr", "ucb", "ils-ucb", "misclassification", "straddle", "lse"]),
-                     help="Acquisition function."),
+        click.option("--method", "-m", default=None,
+                     help="A named method (palpate.methods: ils-ucb, beyond, beyond-bias, beyond-known, ...); "
+                          "its acquisition, lengthscale and level are the defaults of the options below."),
+        click.option("--algorithm", "-a", default=None,
+                     help="Acquisition (evr, ucb, ils-ucb, misclassification, straddle, lse, lse-intersect) or a "
+                          "schedule such as 'ils-ucb:3,misclassification'. Default: the method's, else ils-ucb."),
+        click.option("--level", "level_rule", default=None, type=click.Choice(["implicit", "known", "plateau"]),
+                     help="Level rule: the thesis's implicit level, a known level (--known-level) or the data-driven plateau level."),
+        click.option("--known-level", default=None, type=float, help="The level for --level known, measurement units."),
+        click.option("--bias-aware/--no-bias-aware", default=None,
+                     help="GP with a linear trend; level and region on the detrended mean."),
+        click.option("--delta", default=0.05, show_default=True, type=click.FloatRange(0, 0.5, min_open=True, max_open=True),
+                     help="Confident sets at probability 1 - delta."),
+        click.option("--stop-mm2", default=None, type=click.FloatRange(0, min_open=True),
+                     help="Stop once the expected misclassified area is below this many mm²."),
+        click.option("--budget", default=None, type=click.IntRange(1), help="Stop after this many measurements."),
         click.option("--noise", default=0.01, show_default=True, type=float, help="Noise std, fraction of the stiffness range (eq. 3.4)."),
         click.option("--bias", default=0.0, show_default=True, type=float, help="Linear bias constant beta, fraction of the range."),
         click.option("--seed", default=0, show_default=True, type=int, help="Seed of the initial design and the noise."),
@@ -95,12 +108,52 @@ def _session_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--n-initial", default=5, show_default=True, type=click.IntRange(1), help="Random initial measurements."),
         click.option("--gamma", default=0.5, show_default=True, type=click.FloatRange(0, 1), help="UCB / ILS-UCB trade-off."),
         click.option("--alpha", default=0.5, show_default=True, type=click.FloatRange(0, 1, min_open=True, max_open=True), help="Level as a fraction between min and max of the mean."),
-        click.option("--lengthscale", default=2.5, show_default=True, type=float, help="GP lengthscale, mm."),
+        click.option("--lengthscale", default=None, type=float, help="GP lengthscale, mm (default: the method's, else 2.5)."),
         click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]), help="GP kernel."),
     ]
     for o in reversed(opts):
         f = o(f)
     return f
+
+
+def _method_spec_kwargs(
+    *,
+    method: str | None,
+    algorithm: str | None,
+    level_rule: str | None,
+    known_level: float | None,
+    bias_aware: bool | None,
+    delta: float,
+    stop_mm2: float | None,
+    budget: int | None,
+    lengthscale: float | None,
+) -> dict[str, Any]:
+    """TrialSpec fields from a method preset and the options that override it."""
+    from palpate.acquisition import parse_acquisition
+    from palpate.methods import get_method
+
+    over = get_method(method).trial_overrides() if method else {"extra": {}}
+    extra: dict[str, Any] = over.pop("extra")
+    if algorithm is not None:
+        parse_acquisition(algorithm)
+        over["algorithm"] = algorithm
+    over.setdefault("algorithm", "ils-ucb")
+    if lengthscale is not None:
+        over["lengthscale"] = lengthscale * 1e-3
+    if level_rule is not None:
+        extra["level"] = level_rule
+    if known_level is not None:
+        extra["known_level"] = known_level
+        extra.setdefault("level", "known")
+    if bias_aware is not None:
+        extra["bias_aware"] = bias_aware
+    if stop_mm2 is not None:
+        extra["stop_mm2"] = stop_mm2
+    if budget is not None:
+        extra["budget"] = budget
+    extra["delta"] = delta
+    over["extra"] = extra
+    return over
 
 
 def _run_and_report(
@@ -109,7 +162,14 @@ def _run_and_report(
     width_mm: float | None,
     height_mm: float | None,
     units: str,
-    algorithm: str,
+    method: str | None = None,
+    algorithm: str | None,
+    level_rule: str | None = None,
+    known_level: float | None = None,
+    bias_aware: bool | None = None,
+    delta: float = 0.05,
+    stop_mm2: float | None = None,
+    budget: int | None = None,
     noise: float,
     bias: float,
     seed: int,
@@ -118,25 +178,32 @@ def _run_and_report(
     n_initial: int,
     gamma: float,
     alpha: float,
-    lengthscale: float,
+    lengthscale: float | None,
     kernel: str,
     figure: Path | None,
     as_json: bool,
     title: str,
 ) -> None:
+    import warnings
+
     import numpy as np
 
+    from palpate.confidence import session_confident_sets
     from palpate.experiments.trial import TrialSpec, run_session
+    from palpate.levels import LevelFallbackWarning
     from palpate.session import Session
     from palpate.tissue import SigmoidTissue
 
     _limit_blas()
     console = _console()
     workspace, shape = _resolve_tumor(tumor_arg, width_mm, height_mm, units)
+    over = _method_spec_kwargs(method=method, algorithm=algorithm, level_rule=level_rule, known_level=known_level,
+                               bias_aware=bias_aware, delta=delta, stop_mm2=stop_mm2, budget=budget, lengthscale=lengthscale)
     spec = TrialSpec(
-        tumor=shape.name, algorithm=algorithm, noise=noise, bias=bias, seed=seed, iterations=iterations,
-        batch_size=batch_size, n_initial=n_initial, gamma=gamma, alpha=alpha, lengthscale=lengthscale * 1e-3, kernel=kernel,
+        tumor=shape.name, noise=noise, bias=bias, seed=seed, iterations=iterations,
+        batch_size=batch_size, n_initial=n_initial, gamma=gamma, alpha=alpha, kernel=kernel, **over,
     )
+    algorithm = spec.algorithm
     tissue = SigmoidTissue(shape, workspace, noise=noise, bias=bias)
     session = Session(workspace, spec.session_config())
     rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
@@ -144,7 +211,8 @@ def _run_and_report(
     if not as_json:
         console.print(
             f"[bold]{title}[/bold]: {shape.name} tumor ({shape.area * 1e4:.2f} cm²) in a "
-            f"{workspace.width * 1e3:g} x {workspace.height * 1e3:g} mm region, {algorithm}, "
+            f"{workspace.width * 1e3:g} x {workspace.height * 1e3:g} mm region, {method or algorithm} "
+            f"({algorithm}, level {spec.extra.get('level', 'implicit')}{', bias-aware' if spec.extra.get('bias_aware') else ''}), "
             f"noise {noise * 100:g} %, bias {bias * 100:g} %, seed {seed}"
         )
     with _progress(console) as progress:
@@ -161,18 +229,32 @@ def _run_and_report(
                 )
             progress.advance(task)
 
-        run_session(session, tissue, rng, truth=shape, on_iteration=report)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", LevelFallbackWarning)
+            run_session(session, tissue, rng, truth=shape, on_iteration=report)
     metrics = session.metrics(shape)
+    conf = session_confident_sets(session, rng=seed)
+    inside_ok, outside_ok, inside_excess, outside_excess = conf.check(shape)
+    # Early fallbacks (too few samples on one side) are expected; report the final level's.
+    n_fallbacks = sum(1 for w in caught if issubclass(w.category, LevelFallbackWarning))
+    final_reason = getattr(session.level_rule, "fallback_reason_", None)
+    fallbacks = [f"the final level fell back to the implicit level: {final_reason}"] if final_reason and getattr(session.level_rule, "fit_", 1) is None else []
     out: dict[str, Any] = {
-        "tumor": shape.name, "algorithm": algorithm, "noise": noise, "bias": bias, "seed": seed,
-        "n_measurements": session.n_measurements, "path_length_mm": session.path_length * 1e3,
+        "tumor": shape.name, "method": method, "algorithm": algorithm, "level_rule": session.level_rule.name,
+        "level": session.level(), "noise": noise, "bias": bias, "seed": seed,
+        "n_measurements": session.n_measurements, "stopped": session.stopped, "path_length_mm": session.path_length * 1e3,
         "metrics": metrics.to_dict(), "history": history,
+        "confident": {**conf.summary(), "inside_in_tumor": inside_ok, "outside_outside_tumor": outside_ok,
+                      "inside_excess_mm2": inside_excess, "outside_excess_mm2": outside_excess},
+        "level_fallbacks": fallbacks, "n_level_fallback_warnings": n_fallbacks,
     }
     if figure is not None:
         from palpate.plots import plot_session
 
         path = plot_session(session, figure, truth=shape,
-                            title=f"{algorithm} on the {shape.name}: error {metrics.error_percent:.3f} % (seed {seed})")
+                            title=f"{method or algorithm} on the {shape.name}: error {metrics.error_percent:.3f} % (seed {seed})",
+                            extra_regions={f"inside, 1-δ = {1 - conf.delta:g}": conf.inside,
+                                           f"outside, 1-δ = {1 - conf.delta:g}": conf.outside})
         out["figure"] = str(path)
     if as_json:
         click.echo(json.dumps(out, indent=2, default=_json_default))
@@ -183,6 +265,17 @@ def _run_and_report(
         f"Hausdorff {metrics.hausdorff_mm:.2f} mm; {session.n_measurements} measurements, "
         f"tour length {session.path_length * 1e3:.0f} mm; seed {seed}"
     )
+    if session.stopped:
+        console.print(f"stopped early after {session.n_measurements} measurements: {session.stopped}")
+    console.print(
+        f"level h = {out['level']:.4f} ({session.level_rule.name}); confident sets at 1 - δ = {1 - conf.delta:g} "
+        f"(z = {conf.z:.2f}, {conf.method}): inside {conf.inside.area * 1e6:.1f} mm², margin {conf.margin_area_mm2:.1f} mm², "
+        f"margin width mean {conf.mean_width_mm:.2f} mm, max {conf.max_width_mm:.2f} mm; "
+        f"inside set in the tumor: {'yes' if inside_ok else f'no ({inside_excess:.2f} mm² outside)'}, "
+        f"outside set clear of it: {'yes' if outside_ok else f'no ({outside_excess:.2f} mm² inside)'}"
+    )
+    for msg in fallbacks:
+        console.print(f"[yellow]warning[/yellow]: {msg}")
     if figure is not None:
         console.print(f"figure: {out['figure']}")
 
@@ -246,16 +339,19 @@ def _resolve_tumor(arg: str, width_mm: float | None, height_mm: float | None, un
 @click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Directory for the figure.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the run.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def demo(out_dir: Path, seed: int, as_json: bool) -> None:
-    """One simulated ILS-UCB session on the thesis's horseshoe (1 % noise).
+@click.option("--method", "-m", default="ils-ucb", show_default=True,
+              help="A named method (palpate.methods), e.g. beyond for the data-driven method beyond the thesis.")
+def demo(out_dir: Path, seed: int, as_json: bool, method: str) -> None:
+    """One simulated session on the thesis's horseshoe (1 % noise), ILS-UCB by default.
 
-    Prints the boundary error after every iteration and writes a figure of the stiffness
-    mean with the samples, the estimated and true boundaries, and the sigma map.
+    Prints the boundary error after every iteration, the confident inside/outside sets
+    and their margin, and writes a figure of the stiffness mean with the samples, the
+    estimated, confident and true boundaries, and the sigma map.
     """
     with _errors():
         _run_and_report(
-            tumor_arg="horseshoe", width_mm=None, height_mm=None, units="mm", algorithm="ils-ucb", noise=0.01, bias=0.0,
-            seed=seed, iterations=10, batch_size=10, n_initial=5, gamma=0.5, alpha=0.5, lengthscale=2.5, kernel="matern32",
+            tumor_arg="horseshoe", width_mm=None, height_mm=None, units="mm", method=method, algorithm=None, noise=0.01, bias=0.0,
+            seed=seed, iterations=10, batch_size=10, n_initial=5, gamma=0.5, alpha=0.5, lengthscale=None, kernel="matern32",
             figure=out_dir / "demo.png", as_json=as_json, title="palpate demo",
         )
 
@@ -283,22 +379,113 @@ def simulate(tumor: str, width_mm: float | None, height_mm: float | None, units:
 @click.option("--jobs", default=2, show_default=True, type=click.IntRange(1), help="Worker processes.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Base seed (trial seeds derive from it).")
 @click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Directory for table31.md and table31.csv.")
-@click.option("--lengthscale", default=2.5, show_default=True, type=float, help="GP lengthscale, mm.")
+@click.option("--lengthscale", default=2.5, show_default=True, type=float, help="GP lengthscale, mm (of methods that do not set their own).")
 @click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]))
-def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float, kernel: str) -> None:
-    """Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers."""
-    from palpate.experiments.protocols import ALGORITHMS, TABLE31_ROWS, TUMORS
+@click.option("--method", "-m", "methods", multiple=True,
+              help="Methods to run side by side (repeat the option): evr, ucb, ils-ucb (the default three), "
+                   "beyond, beyond-bias, beyond-known, ... (palpate.methods), or any acquisition or schedule. "
+                   "With two or more, paired per-seed differences against the first are printed.")
+@click.option("--tumor", "tumors", multiple=True, help="Tumors (repeat): disk, horseshoe (default both) or ellipse, rectangle, cross, kidney, small-edge, two-disks.")
+@click.option("--rows", "row_sel", default="all", show_default=True, help="Rows: all, noise, bias, or comma-separated labels such as 'noise 1%,noise 10%'.")
+def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float, kernel: str,
+            methods: tuple[str, ...], tumors: tuple[str, ...], row_sel: str) -> None:
+    """Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers.
+
+    With --method, runs any methods on the same seeds (common random numbers), so the
+    thesis's ILS-UCB and the methods beyond it appear side by side.
+    """
+    from palpate.experiments.protocols import ALGORITHMS, TUMORS
     from palpate.experiments.table31 import run_table31
     from palpate.experiments.trial import TrialSpec
+    from palpate.methods import method_specs
 
     console = _console()
-    n = len(TABLE31_ROWS) * len(TUMORS) * len(ALGORITHMS) * trials
+    with _errors():
+        ms = tuple(methods) or ALGORITHMS
+        specs = method_specs(list(ms))
+        tus = tuple(tumors) or TUMORS
+        rows = _select_rows(row_sel)
+    n = len(rows) * len(tus) * len(ms) * trials
     with _errors(), _progress(console) as progress:
         task = progress.add_task(f"Table 3.1 ({jobs} workers)", total=n)
-        table = run_table31(trials=trials, seed=seed, jobs=jobs, template=TrialSpec(lengthscale=lengthscale * 1e-3, kernel=kernel),
+        table = run_table31(trials=trials, seed=seed, jobs=jobs, rows=rows, tumors=tus, methods=ms, method_specs=specs,
+                            template=TrialSpec(lengthscale=lengthscale * 1e-3, kernel=kernel),
                             on_result=lambda i, r: progress.advance(task))
     _print_table31(console, table)
     md, csv_path = table.write(out_dir)
+    if len(ms) >= 2:
+        _print_paired(console, table, out_dir)
+    console.print(f"wrote {md} and {csv_path} ({table.seconds:.1f} s, seed {seed})")
+
+
+def _select_rows(sel: str) -> tuple[Any, ...]:
+    from palpate.errors import ConfigError
+    from palpate.experiments.protocols import TABLE31_ROWS
+
+    if sel == "all":
+        return TABLE31_ROWS
+    if sel in ("noise", "bias"):
+        return tuple(r for r in TABLE31_ROWS if r.factor == sel)
+    wanted = [w.strip() for w in sel.split(",") if w.strip()]
+    labels = {r.label: r for r in TABLE31_ROWS}
+    bad = [w for w in wanted if w not in labels]
+    if bad or not wanted:
+        raise ConfigError(f"unknown row(s) {bad or sel!r}; expected all, noise, bias or labels among {', '.join(labels)}")
+    return tuple(labels[w] for w in wanted)
+
+
+def _print_paired(console: Any, table: Any, out_dir: Path) -> None:
+    from rich.table import Table
+
+    from palpate.experiments.compare import compare_table, paired_markdown
+
+    base = table.methods[0]
+    rows = compare_table(table, baseline=base)
+    t = Table(title=f"paired per-seed differences against {base} ({table.trials} trials per cell, seed {table.seed})")
+    for c in ("row", "tumor", "method", "mean", f"{base} mean", "mean diff ± s.e.", "wins"):
+        t.add_column(c, justify="right" if c not in ("row", "tumor", "method") else "left")
+    for p in rows:
+        t.add_row(p.row, p.tumor, p.method, f"{p.mean_method:.3f}", f"{p.mean_baseline:.3f}",
+                  f"{p.mean_diff:+.3f} ± {p.stderr_diff:.3f}", f"{p.wins}/{p.n}")
+    console.print(t)
+    path = Path(out_dir) / "paired.md"
+    path.write_text(f"Paired per-seed differences against {base}, seed {table.seed}.\n\n" + paired_markdown(rows))
+    console.print(f"wrote {path}")
+
+
+@main.command()
+@click.option("--method", "-m", "methods", multiple=True, required=True,
+              help="Methods to compare (repeat; the first is the baseline), e.g. -m ils-ucb -m beyond.")
+@click.option("--tumor", "tumors", multiple=True, help="Tumors (repeat); default disk and horseshoe.")
+@click.option("--noise", "noises", multiple=True, type=float, help="Noise levels (fractions; repeat); default 0.01 and 0.10.")
+@click.option("--bias", "biases", multiple=True, type=float, help="Bias levels (fractions; repeat), simulated without noise.")
+@click.option("--trials", default=10, show_default=True, type=click.IntRange(1), help="Trials per cell.")
+@click.option("--jobs", default=2, show_default=True, type=click.IntRange(1), help="Worker processes.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Base seed (trial seeds derive from it).")
+@click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path))
+def compare(methods: tuple[str, ...], tumors: tuple[str, ...], noises: tuple[float, ...], biases: tuple[float, ...],
+            trials: int, jobs: int, seed: int, out_dir: Path) -> None:
+    """Run several methods on the same seeds and print paired per-seed differences."""
+    from palpate.errors import ConfigError
+    from palpate.experiments.protocols import Table31Row
+    from palpate.experiments.table31 import run_table31
+    from palpate.methods import method_specs
+
+    console = _console()
+    with _errors():
+        if len(methods) < 2:
+            raise ConfigError(f"compare needs at least two methods (the first is the baseline); got {list(methods)}")
+        specs = method_specs(list(methods))
+        rows = tuple(Table31Row("noise", v) for v in (noises or (() if biases else (0.01, 0.10)))) + tuple(Table31Row("bias", v) for v in biases)
+        tus = tuple(tumors) or ("disk", "horseshoe")
+        n = len(rows) * len(tus) * len(methods) * trials
+        with _progress(console) as progress:
+            task = progress.add_task(f"compare ({jobs} workers)", total=n)
+            table = run_table31(trials=trials, seed=seed, jobs=jobs, rows=rows, tumors=tus, methods=methods,
+                                method_specs=specs, on_result=lambda i, r: progress.advance(task))
+    _print_table31(console, table)
+    md, csv_path = table.write(out_dir)
+    _print_paired(console, table, out_dir)
     console.print(f"wrote {md} and {csv_path} ({table.seconds:.1f} s, seed {seed})")
 
 

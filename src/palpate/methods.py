@@ -1,0 +1,110 @@
+"""Named methods: the thesis's baseline and the methods beyond it, as presets.
+
+A method is a set of overrides of :class:`palpate.experiments.trial.TrialSpec` (its
+``algorithm``, ``lengthscale`` and ``extra`` :class:`palpate.session.SessionConfig`
+fields), so every method runs on the same protocol, seeds and simulated tissue, and a
+table compares them trial by trial (common random numbers).
+
+=================  =====================================================================
+name               what it is
+=================  =====================================================================
+``ils-ucb``        the thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2 (the baseline)
+``evr``, ``ucb``   the thesis's other two algorithms
+``beyond``         data-driven: 2 EVR batches (exploration), then ILS-UCB; the plateau
+                   level; 3.5 mm lengthscale. Needs no Ymin, Ymax or slope.
+``beyond-bias``    ``beyond`` with the bias-aware model (linear trend, detrended mean)
+``beyond-known``   ``beyond`` with the level known (a calibrated probe; 0.5 for the
+                   simulator's unit range)
+``beyond-mcp``     ``beyond`` but misclassification probability after the EVR batches
+``ils-plateau``    ablation: the thesis's ILS-UCB with only the plateau level
+``ils-bias``       ablation: the thesis's ILS-UCB with only the bias-aware model
+=================  =====================================================================
+
+Any acquisition name or schedule string (``"ils-ucb:3,misclassification"``) is also
+accepted as a method: the thesis's protocol with that acquisition.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+from palpate.acquisition import parse_acquisition
+from palpate.errors import ConfigError
+
+__all__ = ["Method", "METHODS", "get_method", "method_specs", "SIMULATOR_LEVEL"]
+
+#: The known level of the simulated tissue: the midpoint of ``y_min = 0`` and ``y_max = 1``.
+SIMULATOR_LEVEL = 0.5
+
+
+@dataclass(frozen=True)
+class Method:
+    """A named preset: ``overrides`` are TrialSpec fields (``extra`` holds SessionConfig fields)."""
+
+    name: str
+    description: str
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    data_driven: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.name or not isinstance(self.name, str):
+            raise ConfigError(f"a method needs a non-empty name; got {self.name!r}")
+        allowed = {"algorithm", "gamma", "alpha", "lengthscale", "kernel", "extra"}
+        bad = set(self.overrides) - allowed
+        if bad:
+            raise ConfigError(f"method {self.name!r} overrides unknown TrialSpec field(s) {sorted(bad)}; allowed: {sorted(allowed)}")
+        if "algorithm" in self.overrides:
+            parse_acquisition(self.overrides["algorithm"])
+
+    def trial_overrides(self) -> dict[str, Any]:
+        """A fresh dict of TrialSpec overrides (``extra`` copied)."""
+        out = dict(self.overrides)
+        out["extra"] = dict(out.get("extra", {}))
+        return out
+
+
+_BEYOND: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e-3, "extra": {"level": "plateau"}}
+
+
+def _with_extra(base: dict[str, Any], **extra: Any) -> dict[str, Any]:
+    out = dict(base)
+    out["extra"] = {**base.get("extra", {}), **extra}
+    return out
+
+
+METHODS: Mapping[str, Method] = MappingProxyType({
+    m.name: m
+    for m in (
+        Method("evr", "thesis: expected variance reduction (pure exploration)", {"algorithm": "evr"}),
+        Method("ucb", "thesis: upper confidence bound", {"algorithm": "ucb"}),
+        Method("ils-ucb", "thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2", {"algorithm": "ils-ucb"}),
+        Method("beyond", "2 EVR batches then ILS-UCB, plateau level, 3.5 mm", _BEYOND),
+        Method("beyond-bias", "beyond + bias-aware model (linear trend, detrended mean)",
+               _with_extra(_BEYOND, bias_aware=True)),
+        Method("beyond-known", "beyond with the known level (calibrated probe)",
+               _with_extra(_BEYOND, level="known", known_level=SIMULATOR_LEVEL), data_driven=False),
+        Method("beyond-mcp", "2 EVR batches then misclassification probability, plateau level, 3.5 mm",
+               {**_BEYOND, "algorithm": "evr:2,misclassification"}),
+        Method("ils-plateau", "ablation: thesis ILS-UCB + plateau level only", {"algorithm": "ils-ucb", "extra": {"level": "plateau"}}),
+        Method("ils-bias", "ablation: thesis ILS-UCB + bias-aware model only", {"algorithm": "ils-ucb", "extra": {"bias_aware": True}}),
+    )
+})
+
+
+def get_method(name: str) -> Method:
+    """A preset by name, or the thesis protocol with the acquisition (or schedule) ``name``."""
+    if name in METHODS:
+        return METHODS[name]
+    try:
+        parse_acquisition(name)
+    except ConfigError:
+        raise ConfigError(f"unknown method {name!r}; expected one of {', '.join(METHODS)}, an acquisition or a schedule such as 'ils-ucb:3,misclassification'") from None
+    return Method(name, f"thesis protocol with acquisition {name}", {"algorithm": name})
+
+
+def method_specs(names: list[str] | tuple[str, ...]) -> dict[str, dict[str, Any]]:
+    """``{name: TrialSpec overrides}`` for :func:`palpate.experiments.table31.run_table31`."""
+    return {n: get_method(n).trial_overrides() for n in names}

@@ -1,0 +1,36 @@
+"""The CLI options of issue 6: --method, confident sets, compare."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from click.testing import CliRunner
+
+from palpate.cli import main
+
+
+def test_simulate_reports_confident_sets_and_stopping(tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["simulate", "--tumor", "disk", "--method", "beyond", "--iterations", "3",
+                                  "--budget", "30", "--json", "--figure", str(tmp_path / "f.png")])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    assert out["n_measurements"] == 30 and "budget" in out["stopped"]
+    c = out["confident"]
+    assert c["delta"] == 0.05 and c["z"] > 1.9
+    assert {"mean_width_mm", "max_width_mm", "inside_in_tumor", "outside_outside_tumor"} <= set(c)
+    assert (tmp_path / "f.png").exists()
+
+
+def test_compare_prints_paired_differences(tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["compare", "-m", "ils-ucb", "-m", "beyond", "--tumor", "disk", "--noise", "0.01",
+                                  "--trials", "2", "--jobs", "1", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    assert "paired per-seed differences against ils-ucb" in r.output
+    text = (tmp_path / "paired.md").read_text()
+    assert "| noise 1% | disk | beyond |" in text
+
+
+def test_table31_rejects_unknown_methods(tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["table31", "-m", "nope", "--trials", "1", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "unknown method" in r.output

@@ -1,0 +1,98 @@
+"""Confident sets, their margin, calibration on a small run, and the stopping rule."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from palpate.confidence import (
+    Calibration,
+    confident_sets,
+    expected_misclassified_area,
+    session_confident_sets,
+    simultaneous_z,
+)
+from palpate.errors import ConfigError
+from palpate.experiments.trial import TrialSpec, run_session, thesis_tumor
+from palpate.geometry import thesis_workspace
+from palpate.levels import LevelFallbackWarning
+from palpate.methods import get_method
+from palpate.session import Session, SessionConfig
+from palpate.tissue import SigmoidTissue
+
+
+def test_expected_misclassified_area_hand_value() -> None:
+    mu = np.array([0.2, 0.5, 0.9, 0.45])
+    sig = np.array([0.1, 0.2, 0.0, 0.05])
+    a = expected_misclassified_area(mu, sig, 0.5, 2.0e-6)
+    assert a == pytest.approx((norm.cdf(-3) + 0.5 + 0.0 + norm.cdf(-1)) * 2e-6)
+
+
+def test_margin_width_on_a_radial_ramp() -> None:
+    """mu = g (r0 - r), constant sigma: the band is r0 +- z s / g, width 2 z s / g."""
+    ws = thesis_workspace()
+    r = np.hypot(ws.grid[:, 0] - 0.025, ws.grid[:, 1] - 0.0125)
+    g, r0, s, z = 100.0, 6e-3, 0.02, 2.0
+    mu = g * (r0 - r)
+    cs = confident_sets(mu, np.full_like(mu, s), ws, 0.0, z=z, delta=0.05)
+    half = z * s / g  # 0.4 mm
+    assert cs.inside.area == pytest.approx(math.pi * (r0 - half) ** 2, rel=1e-3)
+    assert cs.mean_width_mm == pytest.approx(2 * half * 1e3, abs=0.01)
+    assert cs.max_width_mm == pytest.approx(2 * half * 1e3, abs=0.02)
+    assert cs.margin_area_mm2 == pytest.approx(math.pi * ((r0 + half) ** 2 - (r0 - half) ** 2) * 1e6, rel=2e-3)
+    assert cs.outside.intersection(cs.inside).area == 0.0
+
+
+def test_simultaneous_z_is_at_least_pointwise() -> None:
+    ws = thesis_workspace(nx=60, ny=30)
+    from palpate.gp.model import GaussianProcess, GPHyperparameters
+
+    gp = GaussianProcess(GPHyperparameters(), grid=ws.grid, mean="zero")
+    rng = np.random.default_rng(0)
+    X = ws.grid[rng.choice(len(ws.grid), 30, replace=False)]
+    gp.add(X, (np.hypot(X[:, 0] - 0.025, X[:, 1] - 0.0125) < 6e-3).astype(float))
+    z = simultaneous_z(gp, gp.grid_mean, 0.5, delta=0.05, n_samples=500, rng=1)
+    assert z >= norm.ppf(0.975)
+    assert z == simultaneous_z(gp, gp.grid_mean, 0.5, delta=0.05, n_samples=500, rng=1)  # seeded
+    with pytest.raises(ConfigError):
+        simultaneous_z(gp, gp.grid_mean, 0.5, delta=0.7)
+
+
+def test_confident_sets_are_calibrated_on_a_small_run() -> None:
+    """Both sets right in every one of 6 trials at delta = 0.05 (the full check is in docs/beyond.md)."""
+    ok = []
+    for seed in range(6):
+        spec = TrialSpec(tumor="disk", noise=0.05, seed=100 + seed, **get_method("beyond").trial_overrides())
+        ws = thesis_workspace()
+        shape = thesis_tumor("disk", ws)
+        s = Session(ws, spec.session_config())
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LevelFallbackWarning)
+            run_session(s, SigmoidTissue(shape, ws, noise=0.05), np.random.default_rng(seed))
+            cs = session_confident_sets(s, rng=seed)
+        a, b, _, _ = cs.check(shape)
+        ok.append((a, b))
+        assert 0.0 < cs.mean_width_mm <= cs.max_width_mm < 15.0
+    cal = Calibration(len(ok), sum(a for a, _ in ok), sum(b for _, b in ok), sum(a and b for a, b in ok))
+    assert cal.coverage >= 5 / 6
+
+
+def test_stopping_rule_and_budget() -> None:
+    ws = thesis_workspace(nx=80, ny=40)
+    shape = thesis_tumor("disk", ws)
+    tissue = SigmoidTissue(shape, ws, noise=0.01)
+    s = Session(ws, SessionConfig(stop_mm2=400.0, iterations=10, seed=3))
+    run_session(s, tissue, np.random.default_rng(0))
+    assert s.stopped is not None and "expected misclassified area" in s.stopped
+    assert s.n_measurements < 105
+    b = Session(ws, SessionConfig(budget=32, iterations=10, seed=3))
+    run_session(b, tissue, np.random.default_rng(0))
+    assert b.n_measurements == 32 and b.stopped is not None and "budget" in b.stopped
+    with pytest.raises(ConfigError, match="stop_mm2"):
+        SessionConfig(stop_mm2=-1.0)
+    with pytest.raises(ConfigError, match="budget"):
+        SessionConfig(budget=2)

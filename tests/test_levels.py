@@ -1,0 +1,149 @@
+"""The data-driven plateau level: fit, fallback, and behaviour in a session."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.special import expit
+
+from palpate.boundary import implicit_level, region, evaluate
+from palpate.geometry import Shape, thesis_horseshoe, thesis_workspace
+from palpate.levels import (
+    DegenerateFit,
+    LevelFallbackWarning,
+    PlateauLevel,
+    fit_plateaus,
+    isolines,
+    signed_distance_to_level,
+)
+from palpate.session import Session, SessionConfig
+from palpate.tissue import SigmoidTissue
+
+
+def _synthetic(rng: np.random.Generator, n: int = 200, noise: float = 0.02):
+    d = rng.uniform(-5e-3, 5e-3, n)
+    y = 2.0 + 3.0 * expit(1000.0 * (d - 2e-4)) + rng.normal(0.0, noise, n)
+    return d, y
+
+
+def test_fit_recovers_known_plateaus() -> None:
+    d, y = _synthetic(np.random.default_rng(1))
+    fit = fit_plateaus(d, y)
+    assert fit.low == pytest.approx(2.0, abs=0.02)
+    assert fit.high == pytest.approx(5.0, abs=0.02)
+    assert fit.level == pytest.approx(3.5, abs=0.01)
+    assert fit.slope == pytest.approx(1000.0, rel=0.1)
+    assert fit.offset == pytest.approx(2e-4, abs=5e-5)
+    assert 0 < fit.level_std < 0.02
+    assert fit.residual_std == pytest.approx(0.02, rel=0.3)
+
+
+def test_fit_is_robust_to_outliers() -> None:
+    rng = np.random.default_rng(2)
+    d, y = _synthetic(rng)
+    y[:8] += 4.0  # eight gross outliers (4 %)
+    assert fit_plateaus(d, y).level == pytest.approx(3.5, abs=0.03)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["one-sided", "constant", "few"],
+)
+def test_degenerate_fits_raise(case: str) -> None:
+    rng = np.random.default_rng(3)
+    d, y = _synthetic(rng)
+    if case == "one-sided":
+        d = np.abs(d)
+    elif case == "constant":
+        y = np.full_like(y, 1.5)
+    else:
+        d, y = d[:5], y[:5]
+    with pytest.raises(DegenerateFit):
+        fit_plateaus(d, y)
+
+
+def test_signed_distance_to_level_on_a_disk() -> None:
+    ws = thesis_workspace()
+    disk = Shape.disk((0.025, 0.0125), radius=6e-3)
+    mu = SigmoidTissue(disk, ws).truth(ws.grid)
+    pts = np.array([[0.025, 0.0125], [0.025 + 8e-3, 0.0125], [0.025, 0.0125 + 5e-3]])
+    d = signed_distance_to_level(pts, mu, ws, 0.5)
+    np.testing.assert_allclose(d, [6e-3, -2e-3, 1e-3], atol=5e-5)
+    assert not isolines(mu, ws, 0.5).is_empty
+    assert isolines(mu, ws, 2.0).is_empty
+
+
+def test_plateau_level_removes_the_implicit_floor_on_a_perfect_horseshoe() -> None:
+    ws = thesis_workspace()
+    shoe = thesis_horseshoe(ws)
+    tissue = SigmoidTissue(shoe, ws)
+    mu = tissue.truth(ws.grid)
+    rng = np.random.default_rng(4)
+    X = ws.grid[rng.choice(len(ws.grid), 150, replace=False)]
+    y = tissue.truth(X)
+    rule = PlateauLevel()
+    h = rule.compute(mu, ws, X, y)
+    h_imp = implicit_level(mu, 0.5)
+    assert h == pytest.approx(0.5, abs=2e-3)
+    assert h_imp < 0.49  # the floor: the arm never reaches the upper plateau
+    err_plateau = evaluate(region(mu, ws, h), shoe, ws).error_percent
+    err_implicit = evaluate(region(mu, ws, h_imp), shoe, ws).error_percent
+    assert err_implicit > 0.15
+    assert err_plateau < 0.03
+    assert rule.fit_ is not None and rule.fallback_reason_ is None
+
+
+def test_degenerate_fit_falls_back_to_implicit_with_a_warning() -> None:
+    ws = thesis_workspace(nx=50, ny=50)
+    rng = np.random.default_rng(5)
+    X = ws.grid[rng.choice(len(ws.grid), 40, replace=False)]
+    y = rng.normal(0.0, 0.01, 40)  # healthy tissue only: no step to fit
+    mu = rng.normal(0.0, 0.01, len(ws.grid))
+    rule = PlateauLevel()
+    with pytest.warns(LevelFallbackWarning):
+        h = rule.compute(mu, ws, X, y)
+    assert h == pytest.approx(implicit_level(mu, 0.5))
+    assert rule.fit_ is None and rule.fallback_reason_
+
+
+def test_few_samples_fall_back_silently() -> None:
+    ws = thesis_workspace(nx=40, ny=40)
+    mu = np.linspace(0, 1, len(ws.grid))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        h = PlateauLevel().compute(mu, ws, ws.grid[:5], np.arange(5.0))
+    assert h == pytest.approx(0.5)
+
+
+def test_plateau_level_in_a_session_with_freezing() -> None:
+    ws = thesis_workspace(nx=80, ny=80)
+    shape = Shape.disk((0.025, 0.0125), radius=6e-3)
+    tissue = SigmoidTissue(shape, ws, noise=0.01)
+    cfg = SessionConfig(level="plateau", level_freeze_after=6, iterations=8, seed=1)
+    s = Session(ws, cfg)
+    rng = np.random.default_rng(6)
+    levels = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LevelFallbackWarning)
+        while not s.done:
+            plan = s.ask()
+            s.tell(plan.points, tissue.measure(plan.points, rng))
+            levels.append(s.level())
+    rule = s.level_rule
+    assert isinstance(rule, PlateauLevel)
+    assert rule.frozen_ is not None
+    assert levels[-1] == rule.frozen_ == levels[-3]
+    assert abs(levels[-1] - 0.5) < 0.03
+
+
+def test_plateau_level_validates_options() -> None:
+    from palpate.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="freeze_after"):
+        PlateauLevel(freeze_after=-1)
+    with pytest.raises(ConfigError, match="alpha"):
+        PlateauLevel(alpha=1.5)
+    with pytest.raises(ConfigError, match="level must be"):
+        SessionConfig(level="otsu")
