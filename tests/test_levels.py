@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.special import expit
 
-from palpate.boundary import implicit_level, region, evaluate
+from palpate.boundary import evaluate, implicit_level, region
 from palpate.geometry import Shape, thesis_horseshoe, thesis_workspace
 from palpate.levels import (
     DegenerateFit,

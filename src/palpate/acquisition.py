@@ -54,7 +54,8 @@ F64 = NDArray[np.float64]
 class Acquisition(Protocol):
     """Maps mu (N,), sigma (N,), level and scale to scores (N,); larger is better."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, mu: F64, sigma: F64, *, level: float, scale: float) -> F64: ...
 
@@ -272,7 +273,7 @@ class Schedule:
                 raise ConfigError("schedules do not nest")
 
     @property
-    def name(self) -> str:  # type: ignore[override]
+    def name(self) -> str:
         parts = [f"{a.name}:{k}" for a, k in self.stages[:-1]] + [self.stages[-1][0].name]
         return ",".join(parts)
 
@@ -309,7 +310,7 @@ def make_acquisition(name: str, *, gamma: float = 0.5) -> Acquisition:
     if key == "lse":
         return LSEAmbiguity()
     if key in ("lse-intersect", "lse-i"):
-        return IntersectedLSE()  # type: ignore[return-value]
+        return IntersectedLSE()
     raise ConfigError(f"unknown acquisition {name!r}; expected one of {', '.join(ACQUISITIONS)}")
 
 

@@ -19,7 +19,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
-from palpate.acquisition import Acquisition, Schedule, UpdatingAcquisition, make_acquisition, parse_acquisition
+from palpate.acquisition import (
+    Acquisition,
+    Schedule,
+    UpdatingAcquisition,
+    make_acquisition,
+    parse_acquisition,
+)
 from palpate.boundary import BoundaryMetrics, evaluate, implicit_level, region
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
 from palpate.geometry import Shape, Workspace, as_points
@@ -34,7 +40,8 @@ F64 = NDArray[np.float64]
 class LevelRule(Protocol):
     """Chooses the boundary level ``h`` from a session's current state."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, session: Session) -> float: ...
 
