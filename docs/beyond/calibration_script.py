@@ -1,0 +1,44 @@
+import sys, json, warnings, numpy as np
+warnings.simplefilter("ignore")
+from joblib import Parallel, delayed
+def one(tumor, noise, seed, method, bias):
+    import warnings; warnings.simplefilter("ignore")
+    from threadpoolctl import threadpool_limits
+    from palpate.experiments.trial import TrialSpec, run_session, thesis_tumor
+    from palpate.geometry import thesis_workspace
+    from palpate.session import Session
+    from palpate.tissue import SigmoidTissue
+    from palpate.methods import get_method
+    from palpate.confidence import session_confident_sets
+    with threadpool_limits(1):
+        spec = TrialSpec(tumor=tumor, noise=noise, bias=bias, seed=seed, **get_method(method).trial_overrides())
+        ws = thesis_workspace(); shape = thesis_tumor(tumor, ws)
+        s = Session(ws, spec.session_config())
+        run_session(s, SigmoidTissue(shape, ws, noise=noise, bias=bias), np.random.default_rng(np.random.SeedSequence([seed, 2])))
+        out = {}
+        for m in ("simultaneous", "pointwise"):
+            cs = session_confident_sets(s, method=m, rng=seed)
+            a, b, ea, eb = cs.check(shape)
+            out[m] = dict(inside_ok=bool(a), outside_ok=bool(b), inside_excess=ea, outside_excess=eb, z=cs.z,
+                          mean_w=cs.mean_width_mm, max_w=cs.max_width_mm, inside_area=cs.inside.area*1e6)
+        return (tumor, noise, bias, method), out
+from palpate.experiments.table31 import trial_seed
+method = sys.argv[1]; ntr = int(sys.argv[2])
+cells = [("disk",0.01,0.0),("disk",0.10,0.0),("disk",0.25,0.0),("horseshoe",0.01,0.0),("horseshoe",0.10,0.0),("horseshoe",0.25,0.0),("disk",0.0,1.0),("horseshoe",0.0,1.0)]
+if len(sys.argv) > 3: cells = [c for c in cells if c[2] == 0.0]
+jobs = []
+for ri,(tu,no,bi) in enumerate(cells):
+    for t in range(ntr):
+        jobs.append((tu,no,t + 1000*ri,method,bi))
+res = Parallel(n_jobs=2)(delayed(one)(*j) for j in jobs)
+agg = {}
+for k, o in res: agg.setdefault(k, []).append(o)
+print("| cell | method | sets | both right | inside right | outside right | z | margin width mean / max (mm) | inside area (mm^2) |")
+print("|---|---|---|---|---|---|---|---|---|")
+tot = {"simultaneous":[0,0], "pointwise":[0,0]}
+for k, L in agg.items():
+    for m in ("simultaneous","pointwise"):
+        both = sum(o[m]["inside_ok"] and o[m]["outside_ok"] for o in L); n=len(L)
+        tot[m][0]+=both; tot[m][1]+=n
+        print(f"| {k[0]} noise {k[1]*100:g}% bias {k[2]*100:g}% | {k[3]} | {m} | {both}/{n} | {sum(o[m]['inside_ok'] for o in L)}/{n} | {sum(o[m]['outside_ok'] for o in L)}/{n} | {np.mean([o[m]['z'] for o in L]):.2f} | {np.mean([o[m]['mean_w'] for o in L]):.2f} / {np.mean([o[m]['max_w'] for o in L]):.2f} | {np.mean([o[m]['inside_area'] for o in L]):.1f} |")
+print("total", {m: f"{a}/{b} = {a/b:.3f}" for m,(a,b) in tot.items()})
