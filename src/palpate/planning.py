@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from palpate.acquisition import Acquisition
 from palpate.errors import ConfigError, NumericalFailure
 from palpate.geometry import Workspace, as_points
-from palpate.gp.model import Fantasy, GaussianProcess
+from palpate.gp.protocol import GridModel, VarianceFantasy
 
 __all__ = [
     "Batch",
@@ -63,11 +63,11 @@ class Batch:
 
     points: F64
     indices: NDArray[np.intp]
-    fantasy: Fantasy | None
+    fantasy: VarianceFantasy | None
 
 
 def select_batch(
-    gp: GaussianProcess,
+    gp: GridModel,
     acquisition: Acquisition,
     level: float,
     size: int,
@@ -99,9 +99,9 @@ def select_batch(
         i = safe_argmax(scores, mask)
         chosen.append(i)
         mask[i] = False
-        fantasy.add(gp.grid[i])  # type: ignore[index]
+        fantasy.add(gp.grid[i])
     idx = np.asarray(chosen, dtype=np.intp)
-    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=fantasy)  # type: ignore[index]
+    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=fantasy)
 
 
 def path_length(points: ArrayLike, *, start: ArrayLike | None = None) -> float:

@@ -3,16 +3,16 @@
 Two approximations, each measured against the exact GP (``docs/scale.md``):
 
 1. **Sufficient statistics per cell.** Samples are grouped into square cells of side
-   ``cell`` (default ``lengthscale / 5``). The samples of one cell told in one call become
+   ``cell`` (default ``lengthscale / 10``). The samples of one cell told in one call become
    one pseudo-observation at their centroid, with their mean value and noise variance
    ``s_n^2 / count`` (exact when the samples share a position; otherwise the spread of
    positions inside the cell is replaced by its centroid). Later calls append their own
    pseudo-observations; when a tile compacts (below), the rows of one cell merge into
    one at their weighted centroid, the same approximation again.
 2. **Local tiles.** The candidate grid is cut into square tiles of side ``tile``; each
-   tile is an exact GP on the pseudo-observations within ``margin`` of it (default 3
-   lengthscales, where the Matern 3/2 correlation is 0.034 and dense data screen it
-   further). Its mean and variance on its own grid points are those of that local GP.
+   tile is an exact GP on the pseudo-observations within ``margin`` of it (default 2
+   lengthscales, where the Matern 3/2 correlation is 0.14 and dense data screen it
+   further; on the thesis raster 3 lengthscales changed nothing measurable). Its mean and variance on its own grid points are those of that local GP.
 
 Updates are incremental: telling samples appends rows to the Cholesky factor of each
 tile they reach (O(n_t^2 m) per tile), never a refit; when a tile holds more than
@@ -60,13 +60,17 @@ class LocalGPOptions:
     Attributes
     ----------
     cell:
-        Side of the aggregation cells, metres; ``None``: ``lengthscale / 5`` (0.5 mm at
-        the default 2.5 mm). ``0`` disables aggregation (every sample its own row).
+        Side of the aggregation cells, metres; ``None``: ``lengthscale / 10`` (0.25 mm
+        at the default 2.5 mm: within 1.5 % of the exact GP's boundary error on the
+        thesis raster; 0.5 mm was off by 5.6 % at 1 % noise). For sliding sessions at
+        1 sample/mm use about the sample spacing (1 mm), see :func:`palpate.gp.make_model`.
+        ``0`` disables aggregation (every sample its own row).
     tile:
         Side of the prediction tiles, metres; ``None``: ``2 * lengthscale``.
     margin:
         Data within this distance of a tile condition it, metres; ``None``:
-        ``3 * lengthscale``.
+        ``2 * lengthscale`` (3 lengthscales changed the raster's boundary by < 0.01 %
+        of the area).
     compact_ratio:
         Refactor a tile with its rows merged per cell once it holds more than this many
         rows per distinct cell (>= 1; ``inf`` never merges).
@@ -89,9 +93,9 @@ class LocalGPOptions:
 
     def resolved(self, lengthscale: float) -> tuple[float, float, float]:
         """(cell, tile, margin) in metres for a kernel of this (mean) lengthscale."""
-        cell = lengthscale / 5 if self.cell is None else float(self.cell)
+        cell = lengthscale / 10 if self.cell is None else float(self.cell)
         tile = 2 * lengthscale if self.tile is None else float(self.tile)
-        margin = 3 * lengthscale if self.margin is None else float(self.margin)
+        margin = 2 * lengthscale if self.margin is None else float(self.margin)
         return cell, tile, margin
 
 
@@ -435,9 +439,10 @@ class LocalGP:
         u, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
         inv = inv.reshape(-1)
         w = cnt.astype(np.float64)
-        val = np.bincount(inv, y, minlength=len(u)) / w
-        cen = np.column_stack([np.bincount(inv, X[:, 0], minlength=len(u)), np.bincount(inv, X[:, 1], minlength=len(u))])
-        cen /= w[:, None]
+        val: F64 = np.bincount(inv, y, minlength=len(u)) / w
+        sx: F64 = np.bincount(inv, X[:, 0], minlength=len(u)).astype(np.float64)
+        sy: F64 = np.bincount(inv, X[:, 1], minlength=len(u)).astype(np.float64)
+        cen = np.column_stack([sx / w, sy / w])
         return cen, val, w, u.astype(np.int64)
 
     def _plan_rows(self, pos: F64) -> dict[int, NDArray[np.intp]]:
@@ -561,11 +566,11 @@ class LocalGP:
         u, inv = np.unique(tile.bins[:n], return_inverse=True)
         inv = inv.reshape(-1)
         wr = tile.w[:n]
-        w = np.bincount(inv, wr, minlength=len(u))
-        ys = np.bincount(inv, wr * tile.y[:n], minlength=len(u)) / w
-        X = np.column_stack(
-            [np.bincount(inv, wr * tile.X[:n, 0], minlength=len(u)), np.bincount(inv, wr * tile.X[:n, 1], minlength=len(u))]
-        ) / w[:, None]
+        w: F64 = np.bincount(inv, wr, minlength=len(u)).astype(np.float64)
+        ys: F64 = np.bincount(inv, wr * tile.y[:n], minlength=len(u)) / w
+        sx: F64 = np.bincount(inv, wr * tile.X[:n, 0], minlength=len(u)) / w
+        sy: F64 = np.bincount(inv, wr * tile.X[:n, 1], minlength=len(u)) / w
+        X = np.column_stack([sx, sy])
         tile.n = 0
         tile.nv = 0
         tile.s0[:] = 1.0
@@ -760,7 +765,7 @@ class _FastKernel:
 
 
 def _grow(cap: int, need: int) -> int:
-    return max(need, 2 * cap, 16)
+    return max(need, cap + cap // 4, 16)
 
 
 def _kernel_blocks(kernel: Any, A: F64, B: F64) -> F64:

@@ -24,6 +24,7 @@ from palpate.boundary import BoundaryMetrics, evaluate, implicit_level, region
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
 from palpate.geometry import Shape, Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
+from palpate.gp.protocol import GridModel
 from palpate.planning import Batch, Tour, plan_tour, select_batch
 
 __all__ = ["SessionConfig", "Session", "Plan", "LevelRule", "ImplicitLevel", "KnownLevel"]
@@ -206,7 +207,7 @@ class Session:
         start: ArrayLike | None = None,
         level_rule: LevelRule | None = None,
         acquisition: Acquisition | None = None,
-        gp: GaussianProcess | None = None,
+        gp: GridModel | None = None,
     ) -> None:
         self.workspace = workspace
         self.config = config or SessionConfig()
@@ -216,7 +217,7 @@ class Session:
             )
         if self.config.n_initial > workspace.nx * workspace.ny:
             raise ConfigError(f"n_initial {self.config.n_initial} is larger than the grid")
-        self.gp = gp or GaussianProcess(
+        self.gp: GridModel = gp or GaussianProcess(
             self.config.hyper, grid=workspace.grid, mean=self.config.mean, bounds=workspace.bounds
         )
         self.acquisition = acquisition or self.config.acquisition()
