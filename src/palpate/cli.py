@@ -285,7 +285,10 @@ def simulate(tumor: str, width_mm: float | None, height_mm: float | None, units:
 @click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Directory for table31.md and table31.csv.")
 @click.option("--lengthscale", default=2.5, show_default=True, type=float, help="GP lengthscale, mm.")
 @click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]))
-def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float, kernel: str) -> None:
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Run the trials on this Dask distributed scheduler (palpate[cluster]); default: local processes.")
+@click.option("--results", "results_path", default=None, type=click.Path(dir_okay=False, path_type=Path),
+              help="Stream every finished trial to this JSON-lines file and skip the trials already in it (resume).")
+def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float, kernel: str, scheduler: str | None, results_path: Path | None) -> None:
     """Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers."""
     from palpate.experiments.protocols import ALGORITHMS, TABLE31_ROWS, TUMORS
     from palpate.experiments.table31 import run_table31
@@ -296,7 +299,7 @@ def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float
     with _errors(), _progress(console) as progress:
         task = progress.add_task(f"Table 3.1 ({jobs} workers)", total=n)
         table = run_table31(trials=trials, seed=seed, jobs=jobs, template=TrialSpec(lengthscale=lengthscale * 1e-3, kernel=kernel),
-                            on_result=lambda i, r: progress.advance(task))
+                            on_result=lambda i, r: progress.advance(task), scheduler=scheduler, results_path=results_path)
     _print_table31(console, table)
     md, csv_path = table.write(out_dir)
     console.print(f"wrote {md} and {csv_path} ({table.seconds:.1f} s, seed {seed})")

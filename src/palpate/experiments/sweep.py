@@ -33,13 +33,14 @@ def run_trials(
 ) -> list[TrialResult]:
     """Run ``specs`` and return their results in the same order.
 
-    ``jobs`` worker processes (1 runs in this process); ``on_result(index, result)`` is
+    ``jobs`` worker processes (1 runs in this process; -1 every worker the backend has,
+    e.g. all of a Dask cluster's); ``on_result(index, result)`` is
     called as each finishes (for progress bars and streaming to a results file);
     ``backend`` is a joblib backend name (e.g. ``"dask"`` inside a
     ``joblib.parallel_config(backend="dask")`` block).
     """
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise ConfigError(f"jobs must be an integer >= 1; got {jobs!r}")
+    if not (isinstance(jobs, int) and (jobs >= 1 or jobs == -1)):
+        raise ConfigError(f"jobs must be an integer >= 1 (or -1: every worker); got {jobs!r}")
     results: list[TrialResult | None] = [None] * len(specs)
     for i, r in _iterate(specs, jobs, backend):
         results[i] = r
@@ -55,7 +56,13 @@ def _iterate(specs: Sequence[TrialSpec], jobs: int, backend: Any) -> Iterator[tu
         return
     from joblib import Parallel, delayed
 
-    par = Parallel(n_jobs=jobs, backend=backend, return_as="generator_unordered", inner_max_num_threads=1 if backend in (None, "loky") else None)
+    if backend == "dask":
+        # joblib 1.6 turns Parallel(backend="dask")'s nesting_level into a Dask submit
+        # keyword (TypeError in Batch.__call__); the backend set by the enclosing
+        # parallel_config(backend="dask") is used as is when backend is left unset.
+        par = Parallel(n_jobs=jobs, return_as="generator_unordered")
+    else:
+        par = Parallel(n_jobs=jobs, backend=backend, return_as="generator_unordered", inner_max_num_threads=1 if backend in (None, "loky") else None)
     yield from par(delayed(_indexed)(i, s) for i, s in enumerate(specs))
 
 

@@ -155,13 +155,25 @@ def run_table31(
     method_specs: dict[str, dict[str, Any]] | None = None,
     on_result: Callable[[int, TrialResult], None] | None = None,
     backend: Any = None,
+    scheduler: str | None = None,
+    results_path: str | Path | None = None,
 ) -> Table31:
-    """Run Table 3.1 (all rows x tumors x methods x trials) and collect the errors."""
+    """Run Table 3.1 (all rows x tumors x methods x trials) and collect the errors.
+
+    ``scheduler`` (``tcp://HOST:PORT``) runs the trials on a Dask cluster;
+    ``results_path`` streams each finished trial to a JSON-lines file and skips the
+    trials already there (see :func:`palpate.experiments.cluster.run_sweep`).
+    """
     import time
 
     t0 = time.perf_counter()
     specs = table31_specs(trials=trials, seed=seed, rows=rows, tumors=tumors, methods=methods, template=template, method_specs=method_specs)
-    results = run_trials(specs, jobs=jobs, on_result=on_result, backend=backend)
+    if scheduler is None and results_path is None:
+        results = run_trials(specs, jobs=jobs, on_result=on_result, backend=backend)
+    else:
+        from palpate.experiments.cluster import run_sweep
+
+        results = run_sweep(specs, jobs=jobs, scheduler=scheduler, results_path=results_path, on_result=on_result, backend=backend)
     table = Table31(rows, tumors, methods, trials, seed)
     by_row = {(r.noise, r.bias): r.label for r in rows}
     for res in results:
