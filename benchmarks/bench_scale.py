@@ -1,0 +1,8 @@
+"""Same as `palpate bench scale` (see docs/scale.md); run with PYTHONPATH=src from the repo root."""
+
+import sys
+
+from palpate.bench.cli import bench
+
+if __name__ == "__main__":
+    sys.exit(bench(["scale", *sys.argv[1:]]))

@@ -1,0 +1,8 @@
+"""Same as `palpate bench sweep` (see docs/scale.md); run with PYTHONPATH=src from the repo root."""
+
+import sys
+
+from palpate.bench.cli import bench
+
+if __name__ == "__main__":
+    sys.exit(bench(["sweep", *sys.argv[1:]]))

@@ -1,0 +1,1 @@
+"""Benchmarks of scale: ``palpate bench scale`` and ``palpate bench sweep``."""
