@@ -6,7 +6,14 @@ import math
 
 import numpy as np
 
-from palpate.bench.cases import RASTER_SAMPLES, CaseResult, exact_grid_mean, physical_tumor, physical_workspace, raster_samples
+from palpate.bench.cases import (
+    RASTER_SAMPLES,
+    CaseResult,
+    exact_grid_mean,
+    physical_tumor,
+    physical_workspace,
+    raster_samples,
+)
 from palpate.geometry import Workspace
 from palpate.gp import GaussianProcess, GPHyperparameters
 
