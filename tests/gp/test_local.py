@@ -160,7 +160,7 @@ def test_memory_budget_refuses_before_allocating() -> None:
     lo.add(X[:100], y[:100])
     assert lo.nbytes <= 400 * 400 * 8
     # Grid rows are refused the same way when a variance asks for them.
-    tight = LocalGP(HYPER, grid=WS.grid, bounds=WS.bounds, options=ONE_TILE, memory_budget=200 * 200 * 8 + 200 * 1200 * 4)
+    tight = LocalGP(HYPER, grid=WS.grid, bounds=WS.bounds, options=ONE_TILE, memory_budget=4 * 200 * 200 * 8 + 200 * 1200 * 4)
     tight.add(X[:200], y[:200])
     with pytest.raises(NumericalFailure, match="memory budget"):
         _ = tight.grid_variance

@@ -468,12 +468,15 @@ class LocalGP:
 
     def _check_budget(self, plan: dict[int, NDArray[np.intp]]) -> None:
         extra = 0
+        transient = 0  # the block update's temporaries (K22, S, L22 and K12, L12) for one tile at a time
         for t, sel in plan.items():
             tile = self._tiles[t]
-            need = tile.n + len(sel)
+            m = len(sel)
+            need = tile.n + m
             if need > tile.cap:
                 extra += tile.nbytes_for(_grow(tile.cap, need)) - tile.nbytes_for(tile.cap)
-        if self._bytes + extra > self.memory_budget:
+            transient = max(transient, 8 * (3 * m * m + 2 * tile.n * m))
+        if self._bytes + extra + transient > self.memory_budget:
             worst = max(plan, key=lambda t: self._tiles[t].n + len(plan[t]))
             raise NumericalFailure(
                 f"the local GP's tiles would hold {(self._bytes + extra) / 2**20:.0f} MiB, over its memory budget of "
