@@ -334,15 +334,31 @@ def _sweep_time(jobs: int, trials: int, seed: int) -> dict[str, Any]:
     return {"seconds": dt, "errors": [r.error_percent for r in res]}
 
 
-def sweep_case(*, trials: int = 24, seed: int = 0, workers: tuple[int, ...] = (1, 2)) -> list[CaseResult]:
-    """Throughput of Table 3.1 trials on 1 and 2 local worker processes."""
-    base = run_case(_sweep_time, jobs=1, trials=trials, seed=seed)
+def sweep_case(*, trials: int = 48, seed: int = 0, workers: tuple[int, ...] = (1, 2)) -> list[CaseResult]:
+    """Throughput of Table 3.1 trials on 1 and 2 local worker processes.
+
+    Runs in this process (joblib's loky workers hung when started from a spawned
+    benchmark child), so ``peak_mib`` is this process's peak; each worker is a separate
+    process with one BLAS thread.
+    """
+    from threadpoolctl import threadpool_limits
+
+    def measure(jobs: int) -> dict[str, Any]:
+        with threadpool_limits(1):
+            if jobs > 1:
+                _sweep_time(jobs, jobs, seed)  # start the workers (loky reuses them): time trials, not start-up
+            r = _sweep_time(jobs, trials, seed)
+        r["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        return r
+
+    base = measure(1)
     out = []
     for w in workers:
-        r = base if w == 1 else run_case(_sweep_time, jobs=w, trials=trials, seed=seed)
+        r = base if w == 1 else measure(w)
         same = r["errors"] == base["errors"]
         out.append(CaseResult(f"sweep-{w}-workers", r["seconds"], r["peak_mib"], math.nan, base["seconds"],
-                              f"{trials / r['seconds']:.2f} trials/s ({trials} Table 3.1 trials, seed {seed}); "
+                              f"{trials / r['seconds']:.2f} trials/s ({trials} Table 3.1 trials, seed {seed}, workers started "
+                              "beforehand); "
                               f"results {'identical to' if same else 'DIFFER from'} 1 worker"))
     return out
 

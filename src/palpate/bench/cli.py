@@ -49,7 +49,7 @@ def scale(cases: tuple[str, ...], tumor: str, noise: float, seed: int, live_max:
 
 
 @bench.command()
-@click.option("--trials", default=24, show_default=True, type=click.IntRange(2), help="Table 3.1 trials per measurement.")
+@click.option("--trials", default=48, show_default=True, type=click.IntRange(2), help="Table 3.1 trials per measurement.")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False, path_type=Path))
 def sweep(trials: int, seed: int, json_path: Path | None) -> None:
