@@ -137,14 +137,30 @@ class LocalFantasy:
     """Variance-only conditioning of a :class:`LocalGP` grid (mean unchanged).
 
     Created by :meth:`LocalGP.fantasy`; each :meth:`add` conditions the tiles within
-    ``margin`` of the point. ``variance`` (N,) is in y units squared.
+    ``margin`` of the point. ``variance`` is (N,) on the grid, or (len(subset),) at the
+    grid indices ``subset`` when one was given, in y units squared.
     """
 
     gp: LocalGP
     version: int
     s0: F64
+    subset: NDArray[np.intp] | None = None
     pending: dict[int, list[tuple[F64, F64, float, F64]]] = field(default_factory=dict)
     points_: list[F64] = field(default_factory=list)
+    _where: dict[int, tuple[Any, Any]] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        gp = self.gp
+        if self.subset is None:
+            self._where = {t: (tile.idx, slice(None)) for t, tile in enumerate(gp._tiles)}
+        else:
+            tiles = gp._grid_tile[self.subset]
+            local = gp._grid_local[self.subset]
+            order = np.argsort(tiles, kind="stable")
+            bounds = np.flatnonzero(np.diff(tiles[order])) + 1
+            for grp in np.split(order, bounds):
+                if len(grp):
+                    self._where[int(tiles[grp[0]])] = (grp, local[grp])
 
     @property
     def points(self) -> F64:
@@ -162,6 +178,7 @@ class LocalFantasy:
         p = as_points(x, name="fantasy point")[0]
         r2 = gp.jitter_used
         kern = gp.kernel
+        empty = np.empty(0)
         for t in gp._tiles_near(p):
             tile = gp._tiles[t]
             n = tile.n
@@ -180,15 +197,20 @@ class LocalFantasy:
                     f"fantasy update failed at {p.tolist()} (pivot {d2:.3e}); try a larger noise_std or jitter"
                 )
             d = math.sqrt(d2)
-            v = kern(p[None, :], tile.grid)[0]
+            where = self._where.get(t)
+            if where is None:
+                pend.append((p.copy(), lrow, d, empty))
+                continue
+            pos, loc = where
+            v = kern(p[None, :], tile.grid[loc])[0]
             if n:
-                v -= lrow[:n] @ tile.V[:n]
+                v -= lrow[:n] @ tile.V[:n, loc]
             for j, (_, _, _, vj) in enumerate(pend):
                 v -= lrow[n + j] * vj
             v /= d
-            s = self.s0[tile.idx] - v * v
+            s = self.s0[pos] - v * v
             np.maximum(s, 0.0, out=s)
-            self.s0[tile.idx] = s
+            self.s0[pos] = s
             pend.append((p.copy(), lrow, d, v))
         self.points_.append(p.copy())
         return self
@@ -284,6 +306,8 @@ class LocalGP:
         starts = np.concatenate([[0], np.cumsum(counts)])
         self._tiles: list[_Tile] = []
         self._tile_ids = np.full(int(self._ntile.prod()), -1, dtype=np.int64)
+        self._grid_tile = np.empty(len(g), dtype=np.intp)  # grid index -> tile, and -> index within it
+        self._grid_local = np.empty(len(g), dtype=np.intp)
         nty = int(self._ntile[1])
         for slot in range(int(self._ntile.prod())):
             if counts[slot] == 0:
@@ -294,6 +318,8 @@ class LocalGP:
             y0 = self._lo[1] + iy * self.tile
             box = (x0 - self.margin, y0 - self.margin, x0 + self.tile + self.margin, y0 + self.tile + self.margin)
             self._tile_ids[slot] = len(self._tiles)
+            self._grid_tile[idx] = len(self._tiles)
+            self._grid_local[idx] = np.arange(len(idx))
             self._tiles.append(_Tile(idx.astype(np.intp), box, g[idx]))
         # Raw data and cells.
         self._rawX = np.empty((0, 2))
@@ -689,9 +715,14 @@ class LocalGP:
         centres = np.array([[(t.box[0] + t.box[2]) / 2, (t.box[1] + t.box[3]) / 2] for t in self._tiles])
         return int(np.argmin(np.sum((centres - p) ** 2, axis=1)))
 
-    def fantasy(self) -> LocalFantasy:
-        """Start a variance-only conditioning of the grid (see :class:`LocalFantasy`)."""
-        return LocalFantasy(self, self.version, self._s0())
+    def fantasy(self, subset: ArrayLike | None = None) -> LocalFantasy:
+        """Start a variance-only conditioning of the grid, or of the grid indices
+        ``subset`` only (see :class:`LocalFantasy`)."""
+        s0 = self._s0()
+        if subset is None:
+            return LocalFantasy(self, self.version, s0)
+        idx = np.asarray(subset, dtype=np.intp).reshape(-1)
+        return LocalFantasy(self, self.version, s0[idx].copy(), subset=idx)
 
     # --- hyperparameters ------------------------------------------------------------------
     def set_hyperparameters(self, hyper: GPHyperparameters) -> LocalGP:

@@ -96,8 +96,9 @@ class GridModel(Protocol):
         """Posterior mean and latent std, each (m,), at ``points`` (m, 2) metres."""
         ...
 
-    def fantasy(self) -> VarianceFantasy:
-        """Start a variance-only conditioning of the grid."""
+    def fantasy(self, subset: ArrayLike | None = None) -> VarianceFantasy:
+        """Start a variance-only conditioning of the grid, or of the grid indices ``subset``
+        only (its ``variance`` then has len(subset) entries)."""
         ...
 
     def fit_hyperparameters(self, *, rng: np.random.Generator | int | None = 0) -> GPHyperparameters:

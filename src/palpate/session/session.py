@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from shapely.geometry.base import BaseGeometry
 
 from palpate.acquisition import ACQUISITIONS, Acquisition, make_acquisition
-from palpate.boundary import BoundaryMetrics, evaluate, implicit_level, region
+from palpate.boundary import MIN_CONTRAST, BoundaryMetrics, evaluate, implicit_level, region
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
 from palpate.geometry import Shape, Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
@@ -35,7 +35,8 @@ F64 = NDArray[np.float64]
 class LevelRule(Protocol):
     """Chooses the boundary level ``h`` from a session's current state."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def __call__(self, session: Session) -> float: ...
 
@@ -256,6 +257,13 @@ class Session:
         """Current boundary level ``h`` (raises ``NoContrastError`` without contrast)."""
         if self.gp.n == 0:
             raise NoContrastError("no measurements yet: boundary not estimated")
+        y = self.gp.y
+        lo, hi = float(y.min()), float(y.max())
+        if hi - lo <= MIN_CONTRAST * max(1.0, abs(lo), abs(hi)):
+            raise NoContrastError(
+                f"no contrast: all {len(y)} measurements equal {lo:.6g} (probe never in contact, or a phantom "
+                "without contrast): boundary not estimated"
+            )
         return self.level_rule(self)
 
     def region(self) -> BaseGeometry:
@@ -317,7 +325,9 @@ class Session:
         idx = np.asarray(idx, dtype=np.intp)
         return np.asarray(grid[idx]), idx
 
-    def tell(self, points: ArrayLike, values: ArrayLike, *, position: ArrayLike | None = None) -> None:
+    def tell(
+        self, points: ArrayLike, values: ArrayLike, *, position: ArrayLike | None = None, complete: bool = False
+    ) -> None:
         """Give the session measurements ``values`` (m,) at ``points`` (m, 2) metres.
 
         The points of the pending plan, plus any along-path samples, may be told in one
@@ -325,6 +335,9 @@ class Session:
         input (NaN, Inf, wrong shapes, points outside the workspace) raises
         ``DataError``/``GeometryError`` and leaves the session unchanged. ``position`` is
         the probe's position after measuring (defaults to the last point told).
+        ``complete=True`` marks the pending plan as done even though its exact points were
+        not told: a robot reaches each target only within its positioning error, so it
+        tells the measured positions instead.
         """
         try:
             P = as_points(points)
@@ -354,7 +367,7 @@ class Session:
         # Which planned points are now covered?
         if pend is not None:
             told = {p.tobytes() for p in P}
-            remaining = [q for q in pend.plan.points if q.tobytes() not in told]
+            remaining = [] if complete else [q for q in pend.plan.points if q.tobytes() not in told]
             if pend.batch is not None:
                 self._chosen[pend.batch.indices] = True
             if not remaining:
