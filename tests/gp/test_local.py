@@ -221,3 +221,21 @@ def test_fit_hyperparameters_refactors() -> None:
     hp = lo.fit_hyperparameters(rng=0, max_points=80, restarts=1)
     assert lo.hyper == hp and lo.version > v0 and lo.n == 200
     assert np.all(np.isfinite(lo.grid_mean))
+
+
+def test_subset_fantasy_and_pruned_selection_match_the_full_grid() -> None:
+    from palpate.acquisition import make_acquisition
+
+    X, y = _data(250)
+    lo = LocalGP(HYPER, grid=WS.grid, bounds=WS.bounds).add(X, y)
+    sub = np.arange(0, WS.nx * WS.ny, 7)
+    full, part = lo.fantasy(), lo.fantasy(subset=sub)
+    for j in (5, 600, 601, 1100):
+        full.add(WS.grid[j])
+        part.add(WS.grid[j])
+    np.testing.assert_allclose(part.variance, full.variance[sub], atol=1e-12)
+    acq = make_acquisition("ils-ucb", gamma=0.5)
+    level = float(np.median(lo.grid_mean))
+    pruned = select_batch(lo, acq, level, 10, pruned_candidates=40)
+    plain = select_batch(lo, acq, level, 10, pruned_candidates=10**6)
+    np.testing.assert_array_equal(pruned.indices, plain.indices)
