@@ -270,12 +270,15 @@ def _live_exact(X: F64, y: F64, chosen: Any, position: F64, iteration: int, seed
     from palpate.session import Session
 
     ws, _, _, hyper, cfg = _live_setup(seed, noise)
-    ex = GaussianProcess(hyper, grid=ws.grid, mean="zero", bounds=ws.bounds).add(X, y)
+    ex = GaussianProcess(hyper, grid=ws.grid, mean="zero", bounds=ws.bounds).add(X[:-100], y[:-100])
+    t0 = time.perf_counter()
+    ex.add(X[-100:], y[-100:])  # a tell of a 100-sample segment
+    tell = time.perf_counter() - t0
     shadow = Session(ws, cfg, gp=ex)
     shadow._chosen = chosen
     shadow.iteration = iteration
     shadow.position = position
-    return {"steady": _time_ask(shadow, repeats)}
+    return {"steady": _time_ask(shadow, repeats), "tell": tell}
 
 
 def _live_reference(X: F64, y: F64, seed: int, noise: float) -> dict[str, Any]:
@@ -309,14 +312,16 @@ def live_case(checkpoints: tuple[int, ...] = (500, 1000, 2000, 5000), *, seed: i
     res = []
     for r in out["rows"]:
         n = r["n"]
-        base = math.nan
+        base, base_tell = math.nan, math.nan
         if n * 40_000 * 8 <= 512 * 2**20:
-            base = run_case(_live_exact, X=out["X"][:n], y=out["y"][:n], chosen=r["chosen"], position=r["position"],
-                            iteration=r["iteration"], seed=seed, noise=noise, repeats=repeats)["steady"]
+            ex = run_case(_live_exact, X=out["X"][:n], y=out["y"][:n], chosen=r["chosen"], position=r["position"],
+                          iteration=r["iteration"], seed=seed, noise=noise, repeats=repeats)
+            base, base_tell = ex["steady"], ex["tell"]
         last = r is out["rows"][-1]
         note = (f"{out['model']} (cell {out['cell_mm']:.2f} mm): ask right after a tell {r['first'] * 1e3:.0f} ms "
-                f"(includes deferred grid rows), steady {r['steady'] * 1e3:.0f} ms, tell {r['tell'] * 1e3:.0f} ms; baseline "
-                + ("exact GP refuses (over its 512 MiB budget)" if not math.isfinite(base) else "exact GP, same samples")
+                f"(includes deferred grid rows), repeated {r['steady'] * 1e3:.0f} ms, tell {r['tell'] * 1e3:.0f} ms; baseline "
+                + ("exact GP refuses (over its 512 MiB budget)" if not math.isfinite(base)
+                   else f"exact GP on the same samples (its tell of 100 samples {base_tell * 1e3:.0f} ms)")
                 + (f"; final map error {out['error']:.3f} % vs exact {ref['error']:.3f} %" if last else ""))
         res.append(CaseResult(f"live-{n}", r["first"], out["peak_mib"], ratio if last else math.nan, base, note))
     return res
