@@ -390,12 +390,17 @@ def simulate(tumor: str, width_mm: float | None, height_mm: float | None, units:
                    "With two or more, paired per-seed differences against the first are printed.")
 @click.option("--tumor", "tumors", multiple=True, help="Tumors (repeat): disk, horseshoe (default both) or ellipse, rectangle, cross, kidney, small-edge, two-disks.")
 @click.option("--rows", "row_sel", default="all", show_default=True, help="Rows: all, noise, bias, or comma-separated labels such as 'noise 1%,noise 10%'.")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT", help="Run the trials on this Dask distributed scheduler (palpate[cluster]); default: local processes.")
+@click.option("--results", "results_path", default=None, type=click.Path(dir_okay=False, path_type=Path),
+              help="Stream every finished trial to this JSON-lines file and skip the trials already in it (resume).")
 def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float, kernel: str,
-            methods: tuple[str, ...], tumors: tuple[str, ...], row_sel: str) -> None:
+            methods: tuple[str, ...], tumors: tuple[str, ...], row_sel: str,
+            scheduler: str | None, results_path: Path | None) -> None:
     """Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers.
 
     With --method, runs any methods on the same seeds (common random numbers), so the
-    thesis's ILS-UCB and the methods beyond it appear side by side.
+    thesis's ILS-UCB and the methods beyond it appear side by side. With --scheduler,
+    the trials run on a Dask cluster; with --results, an interrupted run resumes.
     """
     from palpate.experiments.protocols import ALGORITHMS, TUMORS
     from palpate.experiments.table31 import run_table31
@@ -413,7 +418,7 @@ def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float
         task = progress.add_task(f"Table 3.1 ({jobs} workers)", total=n)
         table = run_table31(trials=trials, seed=seed, jobs=jobs, rows=rows, tumors=tus, methods=ms, method_specs=specs,
                             template=TrialSpec(lengthscale=lengthscale * 1e-3, kernel=kernel),
-                            on_result=lambda i, r: progress.advance(task))
+                            on_result=lambda i, r: progress.advance(task), scheduler=scheduler, results_path=results_path)
     _print_table31(console, table)
     md, csv_path = table.write(out_dir)
     if len(ms) >= 2:
@@ -543,6 +548,8 @@ def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tu
 
 def _register_optional_groups() -> None:
     """Attach the command groups of the other subsystems."""
+    from palpate.bench.cli import bench
+    from palpate.experiments.sweep_cli import sweep
     from palpate.experiments.table32 import table32
     from palpate.probe.cli import probe_group
     from palpate.session.cli import session_group
@@ -550,6 +557,8 @@ def _register_optional_groups() -> None:
     main.add_command(probe_group)
     main.add_command(session_group)
     main.add_command(table32)
+    main.add_command(sweep)
+    main.add_command(bench)
 
 
 _register_optional_groups()

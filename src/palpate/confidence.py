@@ -266,7 +266,7 @@ def session_confident_sets(
     if method == "pointwise":
         z = float(ndtri(1.0 - d))
     else:
-        z = simultaneous_z(session.gp, mu, h, delta=d, level_std=s_h, rng=rng)
+        z = simultaneous_z(session.exact_gp(), mu, h, delta=d, level_std=s_h, rng=rng)
     return confident_sets(mu, session.gp.grid_std, session.workspace, h, z=z, delta=d, level_std=s_h, method=method)
 
 

@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from palpate.acquisition import Acquisition
 from palpate.errors import ConfigError, NumericalFailure
 from palpate.geometry import Workspace, as_points
-from palpate.gp.model import Fantasy, GaussianProcess
+from palpate.gp.protocol import GridModel, VarianceFantasy
 
 __all__ = [
     "Batch",
@@ -63,11 +63,11 @@ class Batch:
 
     points: F64
     indices: NDArray[np.intp]
-    fantasy: Fantasy | None
+    fantasy: VarianceFantasy | None
 
 
 def select_batch(
-    gp: GaussianProcess,
+    gp: GridModel,
     acquisition: Acquisition,
     level: float,
     size: int,
@@ -122,7 +122,7 @@ def select_batch(
 
 
 def _select_pruned(
-    gp: GaussianProcess,
+    gp: GridModel,
     acquisition: Acquisition,
     level: float,
     size: int,
@@ -154,7 +154,7 @@ def _select_pruned(
             return None, upper  # a candidate outside the subset might win: widen it
         chosen.append(i)
         sub_mask[i] = False
-        fantasy.add(fantasy._grid[i])  # type: ignore[index]
+        fantasy.add(gp.grid[top[i]])  # type: ignore[index]
     idx = top[np.asarray(chosen, dtype=np.intp)]
     return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=None), upper  # type: ignore[index]
 

@@ -30,6 +30,7 @@ from palpate.boundary import MIN_CONTRAST, BoundaryMetrics, evaluate, implicit_l
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
 from palpate.geometry import Shape, Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
+from palpate.gp.protocol import GridModel
 from palpate.planning import Batch, Tour, plan_tour, select_batch
 
 __all__ = ["SessionConfig", "Session", "Plan", "LevelRule", "ImplicitLevel", "KnownLevel"]
@@ -258,7 +259,7 @@ class Session:
         start: ArrayLike | None = None,
         level_rule: LevelRule | None = None,
         acquisition: Acquisition | Schedule | None = None,
-        gp: GaussianProcess | None = None,
+        gp: GridModel | None = None,
     ) -> None:
         self.workspace = workspace
         self.config = config or SessionConfig()
@@ -268,7 +269,7 @@ class Session:
             )
         if self.config.n_initial > workspace.nx * workspace.ny:
             raise ConfigError(f"n_initial {self.config.n_initial} is larger than the grid")
-        self.gp = gp or GaussianProcess(
+        self.gp: GridModel = gp or GaussianProcess(
             self.config.hyper, grid=workspace.grid, mean=self.config.gp_mean, bounds=workspace.bounds
         )
         self.acquisition = acquisition or self.config.acquisition()
@@ -329,7 +330,8 @@ class Session:
             return self._mfl[1]
         mu = self.gp.grid_mean
         if self.config.bias_aware:
-            mu = mu - (self.gp.grid_trend() - self.gp.beta()[0])
+            gp = self.exact_gp()
+            mu = mu - (gp.grid_trend() - gp.beta()[0])
         mu.setflags(write=False)
         self._mfl = (self.gp.version, mu)
         return mu
@@ -338,8 +340,17 @@ class Session:
         """The told values (n,), detrended like :meth:`mean_for_level`."""
         y = np.array(self.gp.y, dtype=np.float64)
         if self.config.bias_aware and self.gp.n:
-            y = y - (self.gp.trend(self.gp.X) - self.gp.beta()[0])
+            gp = self.exact_gp()
+            y = y - (gp.trend(gp.X) - gp.beta()[0])
         return y
+
+    def exact_gp(self) -> GaussianProcess:
+        """The session's model as the exact GP, for features only it offers (the trend)."""
+        if not isinstance(self.gp, GaussianProcess):
+            raise ConfigError(
+                f"this feature (bias_aware, confident sets) needs the exact GaussianProcess; the session uses {type(self.gp).__name__}"
+            )
+        return self.gp
 
     def level(self) -> float:
         """Current boundary level ``h`` (raises ``NoContrastError`` without contrast)."""
