@@ -31,6 +31,7 @@ import numpy as np
 
 from palpate.boundary import evaluate
 from palpate.geometry import Shape, Workspace
+from palpate.gp.factory import make_model
 from palpate.gp.model import GPHyperparameters
 from palpate.robot.routines import adaptive_palpation, raster_scan, register_plane
 from palpate.robot.safety import PalpationController, SafetyLimits
@@ -55,7 +56,10 @@ class Table32Config:
     """Options of :func:`run_table32` (SI units).
 
     ``noise``: probe noise as a fraction of the stiffness range; ``position_error``: the
-    simulated dVRK's RMS positioning error, m; ``grid``: candidate grid per axis.
+    simulated dVRK's RMS positioning error, m; ``grid``: candidate grid per axis;
+    ``model``: the GP fusing the along-path samples (``exact``, the reference;
+    ``local``, :class:`palpate.gp.LocalGP`; ``auto``, :func:`palpate.gp.make_model`'s
+    choice by the expected number of samples).
     """
 
     trials: int = 5
@@ -72,10 +76,13 @@ class Table32Config:
     height: float = 0.049
     iterations: int = 20
     tumors: tuple[str, ...] = ("disk", "horseshoe")
+    model: str = "exact"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.trials, int) and self.trials >= 1):
             raise click.BadParameter(f"trials must be >= 1; got {self.trials!r}")
+        if self.model not in ("exact", "local", "auto"):
+            raise click.BadParameter(f"model must be exact, local or auto; got {self.model!r}")
 
 
 @dataclass
@@ -151,7 +158,10 @@ def _ils(cfg: Table32Config, tumor: str) -> MethodResult:
             hyper=GPHyperparameters(lengthscale=2.5e-3, noise_std=max(cfg.noise, 0.01)),
             seed=cfg.seed * 1000 + trial,
         )
-        session = Session(ws, sc)
+        expected = int(sc.n_initial + sc.iterations * sc.batch_size * (1 + 8e-3 / cfg.spacing))
+        model = make_model(expected, ws.grid, hyper=sc.hyper, mean=sc.mean, bounds=ws.bounds, kind=cfg.model,  # type: ignore[arg-type]
+                           sample_spacing=cfg.spacing)
+        session = Session(ws, sc, gp=model)
         # The first tour starts at the region's corner, where the probe is lowered.
         ctrl.transit((0.0, 0.0), cfg.depth)
         t_start = robot.now()
@@ -196,10 +206,12 @@ def _fmt(r: MethodResult) -> str:
 @click.option("--noise", type=float, default=0.05, show_default=True, help="Probe noise, fraction of the stiffness range.")
 @click.option("--position-error-mm", type=float, default=1.0, show_default=True)
 @click.option("--iterations", type=int, default=20, show_default=True)
+@click.option("--model", type=click.Choice(["exact", "local", "auto"]), default="exact", show_default=True,
+              help="GP fusing the along-path samples: the exact reference, LocalGP, or chosen by size.")
 @click.option("--json", "as_json", type=click.Path(dir_okay=False), default=None, help="Also write the results as JSON.")
-def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: float, iterations: int, as_json: str | None) -> None:
+def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: float, iterations: int, model: str, as_json: str | None) -> None:
     """Thesis Table 3.2 (physical protocol) on the simulated dVRK: raster vs ILS-UCB."""
-    cfg = Table32Config(trials=trials, seed=seed, grid=grid, noise=noise, position_error=position_error_mm * 1e-3, iterations=iterations)
+    cfg = Table32Config(trials=trials, seed=seed, grid=grid, noise=noise, position_error=position_error_mm * 1e-3, iterations=iterations, model=model)
     click.echo(
         f"Table 3.2, simulated dVRK: 5.4 x 4.9 cm, alpha 0.7, 5 mm/s, probe noise {noise:.0%}, "
         f"positioning error {position_error_mm:g} mm, grid {grid}x{grid}, seed {seed}, {trials} ILS-UCB trials"
