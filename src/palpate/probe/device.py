@@ -13,6 +13,7 @@ Both parse the same line protocol (:mod:`palpate.probe.frames`) and run the same
 from __future__ import annotations
 
 import abc
+import dataclasses
 import math
 import time
 from collections.abc import Iterator
@@ -28,6 +29,7 @@ from palpate.probe.calibration import Calibration
 from palpate.probe.chain import ChainConfig, SignalChain
 from palpate.probe.flags import SampleFlag
 from palpate.probe.frames import Frame, StreamStats, out_of_field
+from palpate.probe.rate import RateMonitor
 
 __all__ = ["Probe", "Readings", "ProbeSample", "open_probe", "ChainedProbe"]
 
@@ -135,12 +137,16 @@ class ChainedProbe(abc.ABC):
         calibration: Calibration | None,
         config: ChainConfig | None,
         silence_timeout_s: float,
+        rate_monitor: RateMonitor | None = None,
     ) -> None:
         if not (math.isfinite(silence_timeout_s) and silence_timeout_s > 0):
             raise ConfigError(f"silence_timeout_s must be positive, got {silence_timeout_s!r}")
         self.calibration = calibration if calibration is not None else Calibration.nominal()
         self.chain = SignalChain(self.calibration, config=config)
         self.silence_timeout_s = float(silence_timeout_s)
+        #: Windowed sample-rate monitor over the device timestamps (RELIABILITY P3);
+        #: samples received while it alarms carry ``SampleFlag.RATE_ALARM``.
+        self.rate_monitor = rate_monitor if rate_monitor is not None else RateMonitor()
         self._t0_us: int | None = None
 
     @abc.abstractmethod
@@ -194,9 +200,13 @@ class ChainedProbe(abc.ABC):
         if self.chain.unwrap_lost:
             flags = flags | np.uint16(SampleFlag.UNWRAP_LOST)
         t0 = self._t0_us or 0
+        t_s = (arr[:, 1] - t0).astype(np.float64) * 1e-6
+        alarm = self.rate_monitor.update(t_s)
+        if alarm.any():
+            flags = np.where(alarm, flags | np.uint16(SampleFlag.RATE_ALARM), flags).astype(np.uint16)
         return Readings(
             seq=arr[:, 0].copy(),
-            t_s=(arr[:, 1] - t0).astype(np.float64) * 1e-6,
+            t_s=t_s,
             host_t=np.asarray(host_t, dtype=np.float64),
             counts=arr[:, 2].copy(),
             status=status.copy(),
@@ -205,6 +215,10 @@ class ChainedProbe(abc.ABC):
             force_n=out.force_n,
             flags=flags,
         )
+
+    def _with_rate(self, s: StreamStats) -> StreamStats:
+        """``s`` with the rate monitor's snapshot filled in."""
+        return dataclasses.replace(s, rate=self.rate_monitor.status())
 
     def __enter__(self) -> Self:
         self.open()

@@ -40,6 +40,10 @@ class SampleFlag(enum.IntFlag):
     #: The linearized deflection is physically impossible (below -margin or beyond the
     #: hard stop plus margin): a sensor or unwrap fault, not a measurement (P6).
     OUT_OF_RANGE = 1 << 7
+    #: Received while the stream's windowed sample rate was outside 300 Hz +- tolerance
+    #: (RELIABILITY P3; :class:`~palpate.probe.rate.RateMonitor`). Informational: the
+    #: sample itself is not excluded, the consumer decides (``PalpSensor`` stops).
+    RATE_ALARM = 1 << 8
 
 
 #: Flags that make a sample unusable as a measurement.

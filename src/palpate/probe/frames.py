@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from palpate.errors import ConfigError, ProbeError
+from palpate.probe.rate import RateStatus
 
 __all__ = [
     "PROTOCOL_VERSION",
@@ -162,6 +163,9 @@ class StreamStats:
         Frames missing in total (sum of the gap sizes).
     banners:
         Valid banners seen.
+    rate:
+        The windowed sample-rate monitor's snapshot (RELIABILITY P3), filled in by the
+        probe backends (None from a bare parser).
     """
 
     bytes_read: int = 0
@@ -170,6 +174,7 @@ class StreamStats:
     gaps: int = 0
     missing: int = 0
     banners: int = 0
+    rate: RateStatus | None = None
 
     @property
     def rejected(self) -> int:

@@ -26,6 +26,7 @@ from palpate.probe.calibration import Calibration
 from palpate.probe.chain import ChainConfig
 from palpate.probe.device import ChainedProbe
 from palpate.probe.frames import REQUEST_BANNER, Frame, FrameParser, StreamStats
+from palpate.probe.rate import RateMonitor
 
 __all__ = ["SerialProbe", "port_for_url"]
 
@@ -65,6 +66,9 @@ class SerialProbe(ChainedProbe):
     max_buffered:
         Frames kept between reads; older ones are dropped and counted
         (``stats.rejected_frames['overflow']``) if the consumer falls behind.
+    rate_monitor:
+        Sample-rate monitor (default :class:`~palpate.probe.rate.RateMonitor`: 300 Hz
+        +- 10 % over 0.5 s of device time); its snapshot is ``stats.rate``.
     """
 
     def __init__(
@@ -78,9 +82,13 @@ class SerialProbe(ChainedProbe):
         silence_timeout_s: float = 0.25,
         max_line_length: int = 128,
         max_buffered: int = 300 * 60,
+        rate_monitor: RateMonitor | None = None,
     ) -> None:
         super().__init__(
-            calibration=calibration, config=config, silence_timeout_s=silence_timeout_s
+            calibration=calibration,
+            config=config,
+            silence_timeout_s=silence_timeout_s,
+            rate_monitor=rate_monitor,
         )
         if handshake_timeout_s <= 0:
             raise ConfigError(f"handshake_timeout_s must be positive, got {handshake_timeout_s!r}")
@@ -116,7 +124,7 @@ class SerialProbe(ChainedProbe):
             s = self._parser.stats
         if self._overflow:
             s.rejected_frames["overflow"] = self._overflow
-        return s
+        return self._with_rate(s)
 
     def open(self) -> None:
         """Open the port, start the reader, wait for the banner."""
@@ -206,6 +214,9 @@ class SerialProbe(ChainedProbe):
                     waiting = 0
                 data = ser.read(min(max(1, waiting), 4096))
                 if not data:
+                    # A transport that returns b'' at once forever must not spin this
+                    # thread; the silence deadline in _pull reports it.
+                    self._stop.wait(0.001)
                     continue
                 now = time.monotonic()
                 with self._cond:

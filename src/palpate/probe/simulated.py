@@ -37,6 +37,7 @@ from palpate.probe.calibration import Calibration, fit_calibration
 from palpate.probe.chain import ChainConfig
 from palpate.probe.device import ChainedProbe
 from palpate.probe.frames import Frame, FrameParser, StreamStats, format_banner, format_sample
+from palpate.probe.rate import RateMonitor
 from palpate.probe.spec import (
     COUNTS_PER_POLE_PAIR,
     HARD_STOP_M,
@@ -303,6 +304,11 @@ class SimulatedPalp:
         Bytes sent before the banner (bootloader output, a half frame).
     start_seq:
         Sequence number of the first sample (to exercise the 16-bit wrap).
+    rate_steps:
+        A firmware whose sample clock drifts or changes (RELIABILITY P3):
+        ``{sample_index: rate_hz}`` - from that sample on, the device clock (``t_us``
+        and the signal's time) advances ``1 / rate_hz`` s per sample instead of
+        ``1 / model.rate_hz``. The banner still declares the model's rate.
     """
 
     def __init__(
@@ -318,6 +324,7 @@ class SimulatedPalp:
         garbage_at: dict[int, int] | None = None,
         boot_noise: bytes = b"",
         start_seq: int = 0,
+        rate_steps: dict[int, float] | None = None,
     ) -> None:
         if not 0 <= dropout < 1 or not 0 <= garbage <= 1:
             raise ConfigError(
@@ -335,6 +342,17 @@ class SimulatedPalp:
         self.garbage_at = dict(garbage_at or {})
         self.boot_noise = boot_noise
         self.start_seq = int(start_seq)
+        steps = sorted((int(k), float(r)) for k, r in (rate_steps or {}).items())
+        if any(k < 0 or not (math.isfinite(r) and r > 0) for k, r in steps):
+            raise ConfigError(f"rate_steps must map sample indices >= 0 to rates > 0 Hz; got {rate_steps!r}")
+        # (first sample index, device time of that sample in s, rate from there)
+        self._clock: list[tuple[int, float, float]] = [(0, 0.0, self.model.rate_hz)]
+        for k, r in steps:
+            k0, t0, r0 = self._clock[-1]
+            if k == k0:
+                self._clock[-1] = (k0, t0, r)
+            else:
+                self._clock.append((k, t0 + (k - k0) / r0, r))
         self.index = 0  # samples produced so far
         self.sent_seq: list[int] = []  # wire seq of every frame actually sent
         self.truth_m: list[float] = []  # commanded deflection of every sample produced
@@ -353,7 +371,7 @@ class SimulatedPalp:
             return b""
         i0 = self.index
         k = np.arange(i0, i0 + n)
-        t = k / self.model.rate_hz
+        t = self.device_time(k)
         x = np.zeros(n) if self.signal is None else np.asarray(self.signal(t), dtype=np.float64)
         counts = self.model.raw_counts(x, self.rng)
         drop = self.rng.random(n) < self.dropout if self.dropout else np.zeros(n, dtype=bool)
@@ -368,12 +386,28 @@ class SimulatedPalp:
             if drop[j]:
                 continue
             seq = (self.start_seq + idx) & 0xFFFF
-            t_us = int(round(idx * 1e6 / self.model.rate_hz)) & 0xFFFFFFFF
+            if len(self._clock) == 1:
+                t_us = int(round(idx * 1e6 / self.model.rate_hz)) & 0xFFFFFFFF
+            else:
+                t_us = int(round(float(t[j]) * 1e6)) & 0xFFFFFFFF
             parts.append(format_sample(seq, t_us, int(counts[j])))
             self.sent_seq.append(seq)
         self.truth_m.extend(x.tolist())
         self.index += n
         return b"".join(parts)
+
+    def device_time(self, index: ArrayLike) -> NDArray[np.float64]:
+        """Device time (s since boot) of sample ``index`` (n,), following ``rate_steps``."""
+        k = np.asarray(index, dtype=np.float64)
+        if len(self._clock) == 1:
+            return k / self.model.rate_hz
+        t = np.empty_like(k)
+        starts = np.array([c[0] for c in self._clock])
+        seg = np.searchsorted(starts, k, side="right") - 1
+        for s, (k0, t0, r) in enumerate(self._clock):
+            m = seg == s
+            t[m] = t0 + (k[m] - k0) / r
+        return t
 
     def garbage_bytes(self, n: int) -> bytes:
         """``n`` uniformly random bytes (newlines, ``$`` and invalid UTF-8 included)."""
@@ -615,6 +649,8 @@ class SimulatedProbe(ChainedProbe):
         As for the serial probe.
     fail_after:
         Inject a fault after this many samples: ``("silent", n)`` or ``("disconnect", n)``.
+    rate_monitor:
+        As for the serial probe (``stats.rate``).
     """
 
     def __init__(
@@ -627,10 +663,16 @@ class SimulatedProbe(ChainedProbe):
         block: int = 300,
         silence_timeout_s: float = 0.25,
         fail_after: tuple[str, int] | None = None,
+        rate_monitor: RateMonitor | None = None,
     ) -> None:
         dev = device if device is not None else SimulatedPalp()
         cal = calibration if calibration is not None else reference_calibration(dev.model)
-        super().__init__(calibration=cal, config=config, silence_timeout_s=silence_timeout_s)
+        super().__init__(
+            calibration=cal,
+            config=config,
+            silence_timeout_s=silence_timeout_s,
+            rate_monitor=rate_monitor,
+        )
         if fail_after is not None and fail_after[0] not in ("silent", "disconnect"):
             raise ConfigError(
                 f"fail_after kind must be 'silent' or 'disconnect', got {fail_after!r}"
@@ -683,7 +725,7 @@ class SimulatedProbe(ChainedProbe):
     @property
     def stats(self) -> StreamStats:
         """Stream counters."""
-        return self._parser.stats
+        return self._with_rate(self._parser.stats)
 
     def open(self) -> None:
         """Boot the simulated device and parse its banner."""
