@@ -22,6 +22,7 @@ __all__ = [
     "RobotError",
     "SafetyError",
     "RobotTimeout",
+    "ProbeLost",
     "StoreError",
 ]
 
@@ -72,6 +73,13 @@ class SafetyError(RobotError, ValueError):
 
 class RobotTimeout(RobotError, TimeoutError):
     """Robot state is stale or a motion did not finish in time."""
+
+
+class ProbeLost(ProbeError, RobotError):
+    """The probe went silent, vanished or faulted during a run, and the controller made a
+    safe stop (RELIABILITY P4). Both a probe error and a robot error, so code that stops
+    on either (the session runner marks the session ``interrupted``) catches it; the
+    message starts with ``probe_lost:`` or ``probe_fault:``."""
 
 
 class StoreError(PalpateError, RuntimeError):

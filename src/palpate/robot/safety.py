@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from palpate.errors import ConfigError, RobotError, RobotTimeout, SafetyError
+from palpate.errors import ConfigError, ProbeError, ProbeLost, RobotError, RobotTimeout, SafetyError
 from palpate.geometry import Workspace
 from palpate.planning import sample_path
 from palpate.robot.interface import OperatingState, Pose, Robot
@@ -188,6 +188,35 @@ class PalpationController:
             self.robot.hold()
         except Exception as exc:  # the robot may be gone; the fault stands
             self.events.append((self.robot.now(), "hold_failed", repr(exc)))
+
+    def _probe_fail(self, exc: ProbeError) -> None:
+        """Safe stop on a probe that is silent, gone or faulted (RELIABILITY P4): FAULT
+        (hold once, no motion after), then raise :class:`~palpate.errors.ProbeLost`."""
+        msg = str(exc)
+        reason = msg if msg.startswith(("probe_lost", "probe_fault")) else f"probe_lost: {type(exc).__name__}: {msg}"
+        self.fault(reason)
+        raise ProbeLost(reason) from exc
+
+    def _poll_sensor(self) -> None:
+        """Check a streaming sensor between servo steps: a sensor with ``poll()`` (e.g.
+        :class:`~palpate.probe.sensor.PalpSensor`) drains its stream there and raises on
+        silence, loss or a fault flag, so a lost probe stops the slide within its silence
+        deadline instead of at the next sample point. Sensors without ``poll`` are read
+        at sample points only."""
+        poll = getattr(self.sensor, "poll", None)
+        if poll is None:
+            return
+        try:
+            poll()
+        except ProbeError as exc:
+            self._probe_fail(exc)
+
+    def _read_sensor(self, key: int) -> ProbeReading:
+        try:
+            return self.sensor.read(key=key)
+        except ProbeError as exc:
+            self._probe_fail(exc)
+            raise  # unreachable: _probe_fail raises
 
     def _require_ready(self) -> None:
         if self.state == "fault":
@@ -387,6 +416,7 @@ class PalpationController:
         """
         self._require_ready()
         self.pose()  # fresh, valid and no jump before planning the slide from it (R5)
+        self._poll_sensor()  # the probe must be alive before the first servo command (P4)
         P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         tg = np.full(len(P), -1, dtype=np.intp) if tags is None else np.asarray(tags, dtype=np.intp)
         self.check_speed(speed)
@@ -404,6 +434,7 @@ class PalpationController:
                 sub = q if i == n else prev + (q - prev) * (i / n)
                 self.robot.sleep(seg / n / speed)
                 self._require_ready()
+                self._poll_sensor()
                 goal = self.plane.to_robot(sub, depth)[0]
                 try:
                     self.robot.servo_cp(goal)
@@ -415,7 +446,7 @@ class PalpationController:
             self._commanded = q.copy()
             self._require_ready()
             pose = self.pose(check_jump=False)
-            reading = self.sensor.read(key=first_seq + k)
+            reading = self._read_sensor(first_seq + k)
             uv, d = self.plane.to_tissue(pose.position)
             self._contact(reading, depth, pose.timestamp)
             s = Sample(

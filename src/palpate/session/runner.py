@@ -338,7 +338,7 @@ def execute(
                     raster_scan(ctrl, depth=spec.depth, row_spacing=spec.row_spacing, speed=spec.speed, spacing=spec.spacing, sink=sink, resume_at=len(recorded))
         except (RobotError, DataError) as exc:
             kind = "robot_fault" if isinstance(exc, RobotError) else "data"
-            reason = str(exc) if str(exc).startswith(("robot_", "contact", "store")) else f"{kind}: {exc}"
+            reason = str(exc) if str(exc).startswith(("robot_", "contact", "store", "probe_")) else f"{kind}: {exc}"
             store.set_status(session_id, "interrupted", reason)
             raise
         store.set_status(session_id, "complete")

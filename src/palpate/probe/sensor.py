@@ -1,0 +1,222 @@
+"""The PALP probe as the robot's :class:`~palpate.robot.sensing.Sensor`.
+
+:class:`PalpSensor` wraps a live or simulated :class:`~palpate.probe.device.Probe` (its
+calibration is the probe's chain's) and gives the
+:class:`~palpate.robot.safety.PalpationController` what it reads at each sample point::
+
+    ProbeReading(value=<stiffness reading>, deflection=<metres>, raw=<raw count>)
+
+**How the stiffness value is derived.** In the thesis's sliding palpation the robot
+holds the probe at a commanded indentation below the registered surface and slides it;
+the tip's deflection ``delta_p`` is proportional to the contact force
+(``F = k delta_p``), so under the same indentation a stiffer spot (a buried inclusion)
+pushes the tip further in: a larger deflection. ``value`` is therefore the tip
+deflection at the commanded indentation, in metres, of the latest usable sample (the
+chain's 50-sample moving average, i.e. about 167 ms of the 300 Hz stream, a lag of about
+0.4 mm of travel at 5 mm/s), minus the :meth:`PalpSensor.tare` baseline; with
+``value="force"`` it is the chain's force ``k delta_p`` in newtons instead (no tare).
+Larger is stiffer either way, which is all the GP and the level set need.
+
+**Faults.** Everything the controller must stop on is raised as
+:class:`~palpate.errors.ProbeError` (or its subclass
+:class:`~palpate.errors.ProbeTimeout`), which the controller turns into a safe stop and
+:class:`~palpate.errors.ProbeLost` (RELIABILITY P4):
+
+* silence: no sample within ``silence_timeout_s`` (default 0.1 s, 30 samples; the
+  stream open but quiet, or a transport returning ``b''``) -> ``ProbeTimeout``;
+* loss: the port vanished (EIO, closed socket) -> ``ProbeError`` from the probe;
+* flags: a sample at the hard stop (``SATURATED``, hazard H1), ``OUT_OF_RANGE``,
+  ``UNWRAP_LOST`` or ``STUCK`` -> ``ProbeError("probe_fault: ...")``; more than
+  ``max_invalid_fraction`` of the last ``invalid_window`` samples excluded (out of
+  field, implausible jumps, invalid counts: P7) -> ``ProbeError("probe_fault: ...")``;
+* rate: the stream's :class:`~palpate.probe.rate.RateMonitor` alarm (P3), when
+  ``fault_on_rate_alarm``.
+
+The controller calls :meth:`PalpSensor.poll` before every servo step, so the stream is
+watched continuously while sliding, and each poll waits for at least one new sample:
+the control loop cannot run ahead of a silent probe.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from collections.abc import Callable
+from typing import Any, Literal
+
+import numpy as np
+
+from palpate.errors import ConfigError, ProbeError
+from palpate.probe.device import Probe, Readings, open_probe
+from palpate.probe.flags import EXCLUDED, SampleFlag, describe_flags
+from palpate.probe.frames import StreamStats
+from palpate.robot.sensing import ProbeReading
+
+__all__ = ["PalpSensor", "FATAL_FLAGS"]
+
+#: Flags that stop the run at once (hazards H1 and H5).
+FATAL_FLAGS = int(SampleFlag.SATURATED | SampleFlag.OUT_OF_RANGE | SampleFlag.UNWRAP_LOST | SampleFlag.STUCK)
+
+
+class PalpSensor:
+    """A :class:`~palpate.probe.device.Probe` as a :class:`~palpate.robot.sensing.Sensor`.
+
+    Parameters
+    ----------
+    probe:
+        An *opened* probe (``SerialProbe``, ``SimulatedProbe``, ...). The sensor does
+        not open or close it, except through :meth:`open_url` / the context manager.
+    value:
+        ``"deflection"`` (metres, default) or ``"force"`` (newtons) as the stiffness
+        reading.
+    silence_timeout_s:
+        Longest wait for a sample in :meth:`poll` / :meth:`read`, seconds of host time;
+        past it ``ProbeTimeout`` (P4's ``probe_silence``; 0.1 s = 30 samples).
+    fault_on_rate_alarm:
+        Raise ``ProbeError`` while the stream's sample-rate monitor alarms (P3).
+    invalid_window, max_invalid_fraction:
+        Raise when more than this fraction of the last ``invalid_window`` samples are
+        excluded (P7).
+    clock:
+        Optional clock (seconds) to stamp receipt with in the caller's time base, e.g.
+        the robot's ``now`` (simulated time): ``last_sample_clock_t``.
+    """
+
+    def __init__(
+        self,
+        probe: Probe,
+        *,
+        value: Literal["deflection", "force"] = "deflection",
+        silence_timeout_s: float = 0.1,
+        fault_on_rate_alarm: bool = True,
+        invalid_window: int = 300,
+        max_invalid_fraction: float = 0.2,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        if value not in ("deflection", "force"):
+            raise ConfigError(f"PalpSensor value must be 'deflection' or 'force'; got {value!r}")
+        if not (math.isfinite(silence_timeout_s) and 0 < silence_timeout_s <= 5.0):
+            raise ConfigError(f"PalpSensor silence_timeout_s must be in (0, 5] s; got {silence_timeout_s!r}")
+        if not (isinstance(invalid_window, int) and invalid_window >= 1):
+            raise ConfigError(f"PalpSensor invalid_window must be an integer >= 1 sample; got {invalid_window!r}")
+        if not (0 <= max_invalid_fraction < 1):
+            raise ConfigError(f"PalpSensor max_invalid_fraction must be in [0, 1); got {max_invalid_fraction!r}")
+        self.probe = probe
+        self.value_kind = value
+        self.silence_timeout_s = float(silence_timeout_s)
+        self.fault_on_rate_alarm = bool(fault_on_rate_alarm)
+        self.max_invalid_fraction = float(max_invalid_fraction)
+        self.clock = clock
+        #: Deflection subtracted from readings (metres), set by :meth:`tare`.
+        self.baseline_m = 0.0
+        self._invalid: collections.deque[bool] = collections.deque(maxlen=invalid_window)
+        self._owns_probe = False
+        #: Samples received so far.
+        self.samples_seen = 0
+        #: Host ``time.monotonic()`` of the last sample received (None before any).
+        self.last_sample_host_t: float | None = None
+        #: ``clock()`` when the last sample was received (None without a clock).
+        self.last_sample_clock_t: float | None = None
+        self._last: Readings | None = None
+
+    @classmethod
+    def open_url(cls, url: str, *, probe_options: dict[str, Any] | None = None, **options: Any) -> PalpSensor:
+        """Open the probe at ``url`` (:func:`~palpate.probe.device.open_probe`, with
+        ``probe_options`` such as ``calibration=``) and wrap it; :meth:`close` closes it."""
+        probe = open_probe(url, **(probe_options or {}))
+        probe.open()
+        s = cls(probe, **options)
+        s._owns_probe = True
+        return s
+
+    def close(self) -> None:
+        """Close the probe if this sensor opened it."""
+        if self._owns_probe:
+            self.probe.close()
+
+    def __enter__(self) -> PalpSensor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def stats(self) -> StreamStats:
+        """The probe's stream counters (``stats.rate``: the P3 rate monitor)."""
+        return self.probe.stats
+
+    def poll(self) -> int:
+        """Take the samples that arrived since the last call (waiting up to
+        ``silence_timeout_s`` for at least one) and check them; return how many.
+
+        Raises ``ProbeTimeout`` on silence, ``ProbeError`` on loss or a fault (module
+        docstring)."""
+        r = self.probe.read(timeout=self.silence_timeout_s)
+        if len(r) == 0:  # a backend that returns nothing instead of raising
+            raise ProbeError(f"probe_lost: probe {self.probe.url!r} returned no sample within {self.silence_timeout_s:.3f} s")
+        self.samples_seen += len(r)
+        self.last_sample_host_t = float(r.host_t[-1]) if len(r.host_t) else time.monotonic()
+        if self.clock is not None:
+            self.last_sample_clock_t = float(self.clock())
+        self._last = r
+        self._check(r)
+        return len(r)
+
+    def _check(self, r: Readings) -> None:
+        flags = r.flags.astype(np.int64)
+        fatal = (flags & FATAL_FLAGS) != 0
+        if fatal.any():
+            i = int(np.argmax(fatal))
+            raise ProbeError(
+                f"probe_fault: sample seq {int(r.seq[i])} is {describe_flags(int(flags[i]))} "
+                f"(deflection {float(r.deflection_m[i]) * 1e3:.3f} mm, raw {int(r.counts[i])})"
+            )
+        self._invalid.extend(((flags & EXCLUDED) != 0).tolist())
+        if len(self._invalid) == self._invalid.maxlen:
+            frac = sum(self._invalid) / len(self._invalid)
+            if frac > self.max_invalid_fraction:
+                raise ProbeError(
+                    f"probe_fault: {frac:.0%} of the last {len(self._invalid)} samples are invalid "
+                    f"(limit {self.max_invalid_fraction:.0%}): out of field or implausible"
+                )
+        if self.fault_on_rate_alarm and (flags[-1] & SampleFlag.RATE_ALARM):
+            rm = getattr(self.probe, "rate_monitor", None)
+            if rm is not None:
+                try:
+                    rm.check()
+                except ProbeError as exc:
+                    raise ProbeError(f"probe_fault: {exc}") from exc
+            raise ProbeError("probe_fault: probe sample rate outside its tolerance")
+
+    def read(self, *, key: int | None = None) -> ProbeReading:
+        """The reading where the tip is now: :meth:`poll`, then the latest usable sample
+        (``value`` as documented in the module, ``deflection`` metres minus the tare,
+        ``raw`` the raw count). With no usable sample in this poll, ``value`` and
+        ``deflection`` are NaN (the controller's contact check debounces that). ``key``
+        is ignored (a real probe cannot re-measure)."""
+        self.poll()
+        r = self._last
+        assert r is not None
+        usable = (r.flags.astype(np.int64) & EXCLUDED) == 0
+        if not usable.any():
+            return ProbeReading(value=math.nan, deflection=math.nan, raw=float(r.counts[-1]))
+        i = int(np.flatnonzero(usable)[-1])
+        d = float(r.deflection_m[i]) - self.baseline_m
+        v = d if self.value_kind == "deflection" else float(r.force_n[i])
+        return ProbeReading(value=v, deflection=d, raw=float(r.counts[i]))
+
+    def tare(self, n: int = 150) -> float:
+        """Set ``baseline_m`` to the mean usable deflection (metres) of the next ``n``
+        samples (the tip at rest, out of contact); return it."""
+        if n < 1:
+            raise ConfigError(f"tare needs n >= 1 samples; got {n!r}")
+        vals: list[float] = []
+        while len(vals) < n:
+            self.poll()
+            r = self._last
+            assert r is not None
+            ok = ((r.flags.astype(np.int64) & EXCLUDED) == 0) & ~((r.flags & SampleFlag.FILTER_WARMUP) != 0)
+            vals += r.deflection_m[ok].tolist()
+        self.baseline_m = float(np.mean(vals[:n]))
+        return self.baseline_m
