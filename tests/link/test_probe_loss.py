@@ -25,11 +25,11 @@ from palpate.probe.calibration import Calibration  # noqa: E402
 from palpate.probe.sensor import PalpSensor  # noqa: E402
 from palpate.probe.serial_probe import SerialProbe  # noqa: E402
 from palpate.probe.simulated import PtyPalp, SimulatedPalp, SimulatedProbe, reference_calibration  # noqa: E402
-from palpate.robot import PalpationController, Sample, SafetyLimits  # noqa: E402
+from palpate.robot import PalpationController, SafetyLimits, Sample  # noqa: E402
 from palpate.session.runner import sample_to_row  # noqa: E402
 from palpate.session.store import SessionStore  # noqa: E402
 from tests.link import protocol_emptyread  # noqa: E402
-from tests.robot.world import H, W, make_world  # noqa: E402
+from tests.robot.world import H, W, World, make_world  # noqa: E402
 
 if "tests.link" not in serial.protocol_handler_packages:
     serial.protocol_handler_packages.append("tests.link")
@@ -53,7 +53,7 @@ def _device() -> SimulatedPalp:
 
 def _run_until_fault(
     tmp_path: Path, port: str, calibration: Calibration, inject: Callable[[], None]
-) -> tuple[object, PalpationController, PalpSensor, SessionStore, str, list[int], float]:
+) -> tuple[World, PalpationController, PalpSensor, SessionStore, str, list[int], float]:
     w = make_world()
     store = SessionStore(tmp_path / "s.db")
     sid = store.create_session("raster", {"test": "probe_loss"})
@@ -83,7 +83,9 @@ def _run_until_fault(
     return w, ctrl, sensor, store, sid, committed, t_inject[0]
 
 
-def _assert_safe_stop(w, ctrl: PalpationController, sensor: PalpSensor, store: SessionStore, sid: str, committed: list[int], t_inject: float, path: Path) -> None:  # type: ignore[no-untyped-def]
+def _assert_safe_stop(
+    w: World, ctrl: PalpationController, sensor: PalpSensor, store: SessionStore, sid: str, committed: list[int], t_inject: float, path: Path
+) -> None:
     assert ctrl.state == "fault" and ctrl.fault_reason.startswith("probe_lost")
     assert ctrl.fault_time is not None
     # hold() sent once, at the fault; no motion command (or re-enable/home) after it.

@@ -5,6 +5,9 @@ indentation beyond ``max_indentation``, a speed beyond ``max_speed`` or stale ro
 state raises :class:`~palpate.errors.SafetyError` / :class:`~palpate.errors.RobotTimeout`
 naming the limit, and puts the :class:`PalpationController` into its terminal FAULT
 state: it holds the robot once and sends no further motion command (RELIABILITY R1-R8).
+A sensor with ``poll()`` (the PALP probe's :class:`~palpate.probe.sensor.PalpSensor`) is
+polled before every servo command; a silent, lost or faulted probe is a FAULT too and
+raises :class:`~palpate.errors.ProbeLost` (P4).
 Measurements taken before the fault stay with the caller (the store commits each one
 before it counts).
 """
