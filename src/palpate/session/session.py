@@ -509,12 +509,6 @@ class Session:
                 )
         self.position = P[-1].copy() if position is None else as_points(position, name="position")[0]
 
-    def warn_if_flat(self) -> None:
-        try:
-            self.level()
-        except NoContrastError as exc:
-            warnings.warn(str(exc), stacklevel=2)
-
     def state(self) -> dict[str, Any]:
         """A JSON-friendly summary of the session's progress."""
         return {
