@@ -11,7 +11,6 @@ into a new session reproduces it exactly.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal, Protocol
 
