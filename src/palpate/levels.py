@@ -295,6 +295,17 @@ class PlateauLevel:
         (the fit has found noise, not a stiff inclusion: the search region is assumed to
         be chosen around the tumor, with more healthy tissue than tumor).
 
+    max_rel_level_std:
+        A fit whose level's standard error exceeds this fraction of its contrast
+        ``high - low`` is degenerate (poorly determined: typically a shallow slope traded
+        against an extrapolated inner plateau at high noise). ``None``: no such check.
+    hold_last_good:
+        On a degenerate fit, keep the level of the last accepted fit of this session
+        (``last_good_``) instead of falling back to the implicit level, which itself
+        breaks at high noise (the extremes of mu are noise). Only the first accepted fit
+        of a session comes from the implicit start; no fit is ever preferred over a newer
+        accepted one (unlike ``keep_best``).
+
     Learned state (sklearn style, trailing underscore): ``level_``, ``fit_`` (the last
     :class:`PlateauFit` or None), ``fallback_reason_`` (why the last call fell back, or
     None), ``frozen_`` (the frozen level or None).
@@ -315,6 +326,8 @@ class PlateauLevel:
         max_inside_fraction: float = 0.5,
         keep_best: bool = False,
         keep_best_slack: float = 1.25,
+        max_rel_level_std: float | None = None,
+        hold_last_good: bool = False,
     ) -> None:
         if not (0.0 < alpha < 1.0):
             raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
@@ -329,6 +342,11 @@ class PlateauLevel:
         if not (0.0 < max_inside_fraction <= 1.0):
             raise ConfigError(f"max_inside_fraction must be in (0, 1]; got {max_inside_fraction!r}")
         self.max_inside_fraction = float(max_inside_fraction)
+        if max_rel_level_std is not None and not (max_rel_level_std > 0 and math.isfinite(max_rel_level_std)):
+            raise ConfigError(f"max_rel_level_std must be None or positive; got {max_rel_level_std!r}")
+        self.max_rel_level_std = None if max_rel_level_std is None else float(max_rel_level_std)
+        self.hold_last_good = bool(hold_last_good)
+        self.last_good_: PlateauFit | None = None
         self.keep_best = bool(keep_best)
         if not (keep_best_slack >= 1.0 and math.isfinite(keep_best_slack)):
             raise ConfigError(f"keep_best_slack must be >= 1; got {keep_best_slack!r}")
@@ -402,6 +420,12 @@ class PlateauLevel:
                 fit = fit_plateaus(d, v)
                 if not (lo < fit.level < hi):
                     raise DegenerateFit(f"plateau midpoint {fit.level:.4g} lies outside the mean's range [{lo:.4g}, {hi:.4g}]")
+                if (self.max_rel_level_std is not None
+                        and fit.level_std > self.max_rel_level_std * (fit.high - fit.low)):
+                    raise DegenerateFit(
+                        f"the plateau level's standard error {fit.level_std:.3g} exceeds "
+                        f"{self.max_rel_level_std:g} x its contrast {fit.high - fit.low:.3g}: the fit is poorly determined"
+                    )
                 frac = float(np.mean(m > fit.level))
                 if frac > self.max_inside_fraction:
                     raise DegenerateFit(
@@ -414,11 +438,15 @@ class PlateauLevel:
                     break
         except DegenerateFit as exc:
             self.fallback_reason_ = str(exc)
+            if self.hold_last_good and self.last_good_ is not None:
+                self.level_std_ = self.last_good_.level_std
+                return self.last_good_.level
             if self.warn:
                 warnings.warn(f"plateau level: {exc}; using the implicit level (alpha = {self.alpha})",
                               LevelFallbackWarning, stacklevel=3)
             return h0
         self.fit_ = fit
         assert fit is not None
+        self.last_good_ = fit
         self.level_std_ = fit.level_std
         return h

@@ -123,6 +123,8 @@ class SessionConfig:
     level_freeze_after: int | None = None
     level_refit_final: bool = False
     level_keep_best: bool = False
+    level_max_rel_std: float | None = None
+    level_hold_last_good: bool = False
     stop_mm2: float | None = None
     budget: int | None = None
     delta: float = 0.05
@@ -181,7 +183,8 @@ class SessionConfig:
             from palpate.levels import PlateauLevel
 
             return PlateauLevel(alpha=self.alpha, freeze_after=self.level_freeze_after, refit_final=self.level_refit_final,
-                                keep_best=self.level_keep_best)
+                                keep_best=self.level_keep_best, max_rel_level_std=self.level_max_rel_std,
+                                hold_last_good=self.level_hold_last_good)
         return ImplicitLevel(self.alpha)
 
     @property
