@@ -15,9 +15,14 @@ def one(tumor, noise, seed, method, bias):
         ws = thesis_workspace(); shape = thesis_tumor(tumor, ws)
         s = Session(ws, spec.session_config())
         run_session(s, SigmoidTissue(shape, ws, noise=noise, bias=bias), np.random.default_rng(np.random.SeedSequence([seed, 2])))
-        out = {}
-        for m in ("simultaneous", "pointwise"):
-            cs = session_confident_sets(s, method=m, rng=seed)
+        from palpate.confidence import boundary_neighbourhood, expected_misclassified_area
+        mu = s.mean_for_level(); h = s.level()
+        mask = boundary_neighbourhood(mu, ws, h, s.confidence_radius)
+        out = {"ema": dict(grid=expected_misclassified_area(mu, s.gp.grid_std, h, ws.cell_area) * 1e6,
+                           near=expected_misclassified_area(mu, s.gp.grid_std, h, ws.cell_area, mask=mask) * 1e6,
+                           true=s.metrics(shape).error_mm2)}
+        for m, r in (("simultaneous", "config"), ("pointwise", "config"), ("simultaneous-grid", None)):
+            cs = session_confident_sets(s, method=m.split("-")[0], rng=seed, radius=r)
             a, b, ea, eb = cs.check(shape)
             out[m] = dict(inside_ok=bool(a), outside_ok=bool(b), inside_excess=ea, outside_excess=eb, z=cs.z,
                           mean_w=cs.mean_width_mm, max_w=cs.max_width_mm, inside_area=cs.inside.area*1e6)
@@ -35,10 +40,15 @@ agg = {}
 for k, o in res: agg.setdefault(k, []).append(o)
 print("| cell | method | sets | both right | inside right | outside right | z | margin width mean / max (mm) | inside area (mm^2) |")
 print("|---|---|---|---|---|---|---|---|---|")
-tot = {"simultaneous":[0,0], "pointwise":[0,0]}
+tot = {"simultaneous":[0,0], "pointwise":[0,0], "simultaneous-grid":[0,0]}
 for k, L in agg.items():
-    for m in ("simultaneous","pointwise"):
+    for m in tot:
         both = sum(o[m]["inside_ok"] and o[m]["outside_ok"] for o in L); n=len(L)
         tot[m][0]+=both; tot[m][1]+=n
         print(f"| {k[0]} noise {k[1]*100:g}% bias {k[2]*100:g}% | {k[3]} | {m} | {both}/{n} | {sum(o[m]['inside_ok'] for o in L)}/{n} | {sum(o[m]['outside_ok'] for o in L)}/{n} | {np.mean([o[m]['z'] for o in L]):.2f} | {np.mean([o[m]['mean_w'] for o in L]):.2f} / {np.mean([o[m]['max_w'] for o in L]):.2f} | {np.mean([o[m]['inside_area'] for o in L]):.1f} |")
 print("total", {m: f"{a}/{b} = {a/b:.3f}" for m,(a,b) in tot.items()})
+print()
+print("| cell | expected misclassified area, whole grid (mm^2) | within the neighbourhood (mm^2) | true symmetric difference (mm^2) |")
+print("|---|---|---|---|")
+for k, L in agg.items():
+    print(f"| {k[0]} noise {k[1]*100:g}% bias {k[2]*100:g}% | {np.mean([o['ema']['grid'] for o in L]):.1f} | {np.mean([o['ema']['near'] for o in L]):.2f} | {np.mean([o['ema']['true'] for o in L]):.2f} |")

@@ -22,6 +22,19 @@ mean and the maximum of ``w`` in mm.
 The stopping rule uses the expected misclassified area
 ``E|{f > h} triangle {mu > h}| = sum_x Phi(-|mu(x) - h| / sigma(x)) * cell area``
 (Bect et al. 2012, the integrated misclassification probability).
+
+Boundary neighbourhood. Both the band and the sum can be restricted to the grid points
+within ``radius`` of the estimated boundary ``{mu = h}`` (:func:`boundary_neighbourhood`;
+sessions use ``SessionConfig.confidence_radius`` lengthscales, 2 by default). Far from
+every sample, sigma is the prior's and each such point is "uncertain" whatever the data
+near the tumor say: over the whole grid the band's z is about 4 and the expected
+misclassified area about 100 mm^2, both measuring whether a *second* tumor could hide in
+unexplored tissue, which the boundary model cannot answer. Beyond two lengthscales the
+Matern 3/2 correlation with the boundary's samples is below 0.14, so the data there do
+not inform the boundary either. The restricted quantities are therefore conditional on
+"no stiff tissue farther than ``radius`` from the estimated boundary" (the search region
+was chosen around one palpated tumor, and the EVR batches explore it); points outside
+the neighbourhood are classified by the estimate. ``radius=None`` keeps the whole grid.
 """
 
 from __future__ import annotations
@@ -46,6 +59,7 @@ if TYPE_CHECKING:
     from palpate.session.session import Session
 
 __all__ = [
+    "boundary_neighbourhood",
     "expected_misclassified_area",
     "simultaneous_z",
     "ConfidentSets",
@@ -62,12 +76,36 @@ def _check_delta(delta: float) -> None:
         raise ConfigError(f"delta must be in (0, 0.5); got {delta!r}")
 
 
-def expected_misclassified_area(mu: ArrayLike, sigma: ArrayLike, level: float, cell_area: float) -> float:
+def boundary_neighbourhood(mu: ArrayLike, workspace: Workspace, level: float, radius: float) -> NDArray[np.bool_]:
+    """Mask (N,) of the grid points within ``radius`` (m) of the contour ``{mu = level}``.
+
+    All False when the mean has no contour at ``level``.
+    """
+    from palpate.levels import isolines
+
+    if not (radius > 0 and math.isfinite(radius)):
+        raise ConfigError(f"radius must be positive and finite; got {radius!r}")
+    lines = isolines(mu, workspace, level)
+    g = workspace.grid
+    if lines.is_empty:
+        return np.zeros(len(g), dtype=bool)
+    # Cheap prefilter: only points within the lines' bounds grown by radius.
+    x0, y0, x1, y1 = lines.bounds
+    near = (g[:, 0] >= x0 - radius) & (g[:, 0] <= x1 + radius) & (g[:, 1] >= y0 - radius) & (g[:, 1] <= y1 + radius)
+    out = np.zeros(len(g), dtype=bool)
+    idx = np.flatnonzero(near)
+    out[idx] = shapely.dwithin(lines, shapely.points(g[idx]), radius)
+    return out
+
+
+def expected_misclassified_area(mu: ArrayLike, sigma: ArrayLike, level: float, cell_area: float,
+                                mask: ArrayLike | None = None) -> float:
     """Expected area, m^2, of the symmetric difference between ``{f > h}`` and ``{mu > h}``.
 
-    ``sum_x Phi(-|mu(x) - h| / sigma(x)) * cell_area`` over the grid; ``mu`` and ``sigma``
-    (N,) in the measurement's units, ``cell_area`` m^2 per grid point. Points with
-    ``sigma = 0`` contribute 0 (0.5 exactly on the level).
+    ``sum_x Phi(-|mu(x) - h| / sigma(x)) * cell_area`` over the grid (or over the points
+    where ``mask`` (N,) is True, e.g. :func:`boundary_neighbourhood`); ``mu`` and
+    ``sigma`` (N,) in the measurement's units, ``cell_area`` m^2 per grid point. Points
+    with ``sigma = 0`` contribute 0 (0.5 exactly on the level).
     """
     m = np.asarray(mu, dtype=np.float64)
     s = np.asarray(sigma, dtype=np.float64)
@@ -78,7 +116,13 @@ def expected_misclassified_area(mu: ArrayLike, sigma: ArrayLike, level: float, c
     with np.errstate(divide="ignore", invalid="ignore"):
         z = -np.abs(m - level) / s
     z = np.where(np.isnan(z), 0.0, z)
-    return float(ndtr(z).sum() * cell_area)
+    p = ndtr(z)
+    if mask is not None:
+        mk = np.asarray(mask, dtype=bool)
+        if mk.shape != m.shape:
+            raise DataError(f"mask must have the shape of mu {m.shape}; got {mk.shape}")
+        p = p[mk]
+    return float(p.sum() * cell_area)
 
 
 def simultaneous_z(
@@ -92,6 +136,7 @@ def simultaneous_z(
     max_points: int = 1500,
     z_max: float = 6.0,
     rng: np.random.Generator | int | None = 0,
+    mask: ArrayLike | None = None,
 ) -> float:
     """The ``z`` of a simultaneous (1 - delta) band on the points that could be misclassified.
 
@@ -100,7 +145,8 @@ def simultaneous_z(
     posterior draw ``f ~ N(mu, C)`` (``C`` from :meth:`GaussianProcess.grid_covariance`,
     plus the level's variance ``level_std^2`` as a common shift), and ``z`` is the
     (1 - delta) quantile over ``n_samples`` draws of ``max |f - mu| / sigma_h``. Never
-    below the pointwise ``Phi^-1(1 - delta / 2)``. Seeded by ``rng``.
+    below the pointwise ``Phi^-1(1 - delta / 2)``. Seeded by ``rng``. With ``mask`` (N,)
+    only the masked points are candidates (the band then holds on them only).
     """
     _check_delta(delta)
     m = np.asarray(mu, dtype=np.float64)
@@ -109,7 +155,10 @@ def simultaneous_z(
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.abs(m - level) / sh
     t = np.where(np.isfinite(t), t, np.inf)
-    cand = np.flatnonzero(t < z_max)
+    ok = t < z_max
+    if mask is not None:
+        ok &= np.asarray(mask, dtype=bool).reshape(ok.shape)
+    cand = np.flatnonzero(ok)
     z_point = float(ndtri(1.0 - delta / 2.0))
     if len(cand) == 0:
         return z_point
@@ -226,6 +275,7 @@ def confident_sets(
     level_std: float = 0.0,
     method: str = "given",
     spacing: float = 1e-4,
+    mask: ArrayLike | None = None,
 ) -> ConfidentSets:
     """Confident sets for grid mean ``mu`` (N,) and latent std ``sigma`` (N,) at level ``h``.
 
@@ -249,12 +299,15 @@ def session_confident_sets(
     delta: float | None = None,
     method: str = "simultaneous",
     rng: np.random.Generator | int | None = 0,
+    radius: float | None | str = "config",
 ) -> ConfidentSets:
     """Confident sets of a session's current estimate at ``1 - delta`` (config's by default).
 
     Uses :meth:`Session.mean_for_level` (detrended when bias-aware), the GP's latent std,
     the session's level, and the level's standard error when the level rule reports one
-    (``level_std_`` of :class:`palpate.levels.PlateauLevel`).
+    (``level_std_`` of :class:`palpate.levels.PlateauLevel`). ``radius`` (m) restricts the
+    band to the boundary neighbourhood (:func:`boundary_neighbourhood`); ``"config"``
+    (default) takes :meth:`Session.confidence_radius`, ``None`` the whole grid.
     """
     d = session.config.delta if delta is None else delta
     _check_delta(d)
@@ -263,11 +316,14 @@ def session_confident_sets(
     mu = session.mean_for_level()
     h = session.level()
     s_h = float(getattr(session.level_rule, "level_std_", 0.0) or 0.0)
+    r = session.confidence_radius if isinstance(radius, str) and radius == "config" else radius
+    mask = None if r is None else boundary_neighbourhood(mu, session.workspace, h, float(r))
     if method == "pointwise":
         z = float(ndtri(1.0 - d))
     else:
-        z = simultaneous_z(session.exact_gp(), mu, h, delta=d, level_std=s_h, rng=rng)
-    return confident_sets(mu, session.gp.grid_std, session.workspace, h, z=z, delta=d, level_std=s_h, method=method)
+        z = simultaneous_z(session.exact_gp(), mu, h, delta=d, level_std=s_h, rng=rng, mask=mask)
+    return confident_sets(mu, session.gp.grid_std, session.workspace, h, z=z, delta=d, level_std=s_h, method=method,
+                          mask=mask)
 
 
 @dataclass(frozen=True)

@@ -132,6 +132,7 @@ def fit_plateaus(
     min_samples: int = 8,
     min_per_side: int = 3,
     loss: str = "soft_l1",
+    reject_at_lower_bound: bool = True,
 ) -> PlateauFit:
     """Robust fit of ``y = low + (high - low) expit(k (d - d0))`` to samples.
 
@@ -150,6 +151,9 @@ def fit_plateaus(
         ``scipy.optimize.least_squares`` loss; the default ``soft_l1`` is applied with
         ``f_scale`` = 1.5 x the MAD-based residual scale of a first plain fit, so that a
         few outliers do not move the plateaus.
+    reject_at_lower_bound:
+        A slope at its lower bound is degenerate (the plateaus are extrapolated); pass
+        False when the lower bound is itself chosen so that the plateaus are observed.
 
     Returns the :class:`PlateauFit`; raises :class:`DegenerateFit` when the data cannot
     determine both plateaus.
@@ -207,7 +211,7 @@ def fit_plateaus(
     rstd = float(np.median(np.abs(r - np.median(r)))) * 1.4826
     if not high > low:
         raise DegenerateFit(f"plateau fit found no step: low {low:.4g} >= high {high:.4g}")
-    if k <= lo_k * 1.02:
+    if reject_at_lower_bound and k <= lo_k * 1.02:
         raise DegenerateFit(f"plateau fit slope {k:.3g} /m is at its lower bound {lo_k:.3g} /m: the plateaus are extrapolated")
     level = 0.5 * (low + high)
     if not (float(y.min()) < level < float(y.max())):
@@ -306,6 +310,19 @@ class PlateauLevel:
         of a session comes from the implicit start; no fit is ever preferred over a newer
         accepted one (unlike ``keep_best``).
 
+    saturate_above, saturate_quantile:
+        A fit whose level's standard error exceeds ``saturate_above`` times its contrast
+        ``high - low`` is poorly determined (at 25 % noise: a shallow slope traded against
+        an inner plateau 1.4-1.7 times the true one, the level's standard error 10-30 %
+        of the contrast against 2-7 % for a good fit). It is refitted with the slope's
+        lower bound raised so that the sigmoid rises from 12 % to 88 % between the
+        boundary and the ``saturate_quantile`` quantile of the samples' distances (on the
+        side where they reach less far): the plateaus must then be *observed* by the
+        samples rather than extrapolated. The refit replaces the fit when its level is
+        better determined. Not applied to every fit: at low noise the adaptive samples
+        hug the boundary, the quantile is a fraction of a millimetre, and forcing a
+        saturation there would force a step. ``None``: off.
+
     Learned state (sklearn style, trailing underscore): ``level_``, ``fit_`` (the last
     :class:`PlateauFit` or None), ``fallback_reason_`` (why the last call fell back, or
     None), ``frozen_`` (the frozen level or None).
@@ -328,6 +345,8 @@ class PlateauLevel:
         keep_best_slack: float = 1.25,
         max_rel_level_std: float | None = None,
         hold_last_good: bool = False,
+        saturate_above: float | None = None,
+        saturate_quantile: float = 0.75,
     ) -> None:
         if not (0.0 < alpha < 1.0):
             raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
@@ -346,6 +365,12 @@ class PlateauLevel:
             raise ConfigError(f"max_rel_level_std must be None or positive; got {max_rel_level_std!r}")
         self.max_rel_level_std = None if max_rel_level_std is None else float(max_rel_level_std)
         self.hold_last_good = bool(hold_last_good)
+        if saturate_above is not None and not (saturate_above > 0 and math.isfinite(saturate_above)):
+            raise ConfigError(f"saturate_above must be None or positive; got {saturate_above!r}")
+        if not (0.0 < saturate_quantile < 1.0):
+            raise ConfigError(f"saturate_quantile must be in (0, 1); got {saturate_quantile!r}")
+        self.saturate_above = None if saturate_above is None else float(saturate_above)
+        self.saturate_quantile = float(saturate_quantile)
         self.last_good_: PlateauFit | None = None
         self.keep_best = bool(keep_best)
         if not (keep_best_slack >= 1.0 and math.isfinite(keep_best_slack)):
@@ -393,6 +418,23 @@ class PlateauLevel:
         self._key = key
         return self.level_
 
+    def _fit(self, d: F64, v: F64) -> PlateauFit:
+        fit = fit_plateaus(d, v)
+        if self.saturate_above is None or fit.level_std <= self.saturate_above * (fit.high - fit.low):
+            return fit
+        # Poorly determined: refit with the plateaus observed, keep the better determined.
+        din, dout = d[d > 0], -d[d < 0]
+        q = self.saturate_quantile
+        reach = min(float(np.quantile(din, q)), float(np.quantile(dout, q)))
+        k_min = 2.0 / max(reach, 1e-6)
+        if k_min <= fit.slope:
+            return fit
+        try:
+            refit = fit_plateaus(d, v, slope_bounds=(k_min, max(5.0e4, 2.0 * k_min)), reject_at_lower_bound=False)
+        except DegenerateFit:
+            return fit
+        return refit if refit.level_std < fit.level_std else fit
+
     def compute(self, mu: ArrayLike, workspace: Workspace, X: ArrayLike, y: ArrayLike) -> float:
         """The plateau level for grid mean ``mu`` (N,) and samples ``y`` (n,) at ``X`` (n, 2).
 
@@ -417,7 +459,7 @@ class PlateauLevel:
                 d = signed_distance_to_level(P, m, workspace, h)
                 if not np.all(np.isfinite(d)):
                     raise DegenerateFit(f"the mean has no contour at level {h:.4g}")
-                fit = fit_plateaus(d, v)
+                fit = self._fit(d, v)
                 if not (lo < fit.level < hi):
                     raise DegenerateFit(f"plateau midpoint {fit.level:.4g} lies outside the mean's range [{lo:.4g}, {hi:.4g}]")
                 if (self.max_rel_level_std is not None

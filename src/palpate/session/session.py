@@ -104,6 +104,10 @@ class SessionConfig:
     * Stopping: after any batch, stop once the expected misclassified area falls below
       ``stop_mm2`` (mm^2); never take more than ``budget`` measurements in all.
     * ``delta``: the confident sets' level (:mod:`palpate.confidence`).
+    * ``confidence_radius``: the confident sets' band and the stopping rule's expected
+      misclassified area are taken over the grid points within this many (largest)
+      lengthscales of the estimated boundary (``None``: the whole grid; see
+      :mod:`palpate.confidence` for why).
     """
 
     algorithm: str = "ils-ucb"
@@ -125,7 +129,9 @@ class SessionConfig:
     level_keep_best: bool = False
     level_max_rel_std: float | None = None
     level_hold_last_good: bool = False
+    level_saturate_above: float | None = 0.05
     stop_mm2: float | None = None
+    confidence_radius: float | None = 2.0
     budget: int | None = None
     delta: float = 0.05
 
@@ -152,6 +158,9 @@ class SessionConfig:
             raise ConfigError(f"bias_aware=True uses mean='linear'; got mean={self.mean!r}")
         if self.level_freeze_after is not None and not (isinstance(self.level_freeze_after, int) and self.level_freeze_after >= 0):
             raise ConfigError(f"level_freeze_after must be None or an integer >= 0; got {self.level_freeze_after!r}")
+        if self.confidence_radius is not None and not (isinstance(self.confidence_radius, int | float)
+                                                       and math.isfinite(self.confidence_radius) and self.confidence_radius > 0):
+            raise ConfigError(f"confidence_radius must be None or a positive number of lengthscales; got {self.confidence_radius!r}")
         if self.stop_mm2 is not None and not (isinstance(self.stop_mm2, int | float) and math.isfinite(self.stop_mm2) and self.stop_mm2 > 0):
             raise ConfigError(f"stop_mm2 must be None or a positive area in mm^2; got {self.stop_mm2!r}")
         if self.budget is not None and not (isinstance(self.budget, int) and self.budget >= self.n_initial):
@@ -184,7 +193,7 @@ class SessionConfig:
 
             return PlateauLevel(alpha=self.alpha, freeze_after=self.level_freeze_after, refit_final=self.level_refit_final,
                                 keep_best=self.level_keep_best, max_rel_level_std=self.level_max_rel_std,
-                                hold_last_good=self.level_hold_last_good)
+                                hold_last_good=self.level_hold_last_good, saturate_above=self.level_saturate_above)
         return ImplicitLevel(self.alpha)
 
     @property
@@ -314,7 +323,12 @@ class Session:
             lvl = self._level_or_none()
             if lvl is None:
                 return
-            area = expected_misclassified_area(self.mean_for_level(), self.gp.grid_std, lvl, self.workspace.cell_area)
+            from palpate.confidence import boundary_neighbourhood
+
+            mu = self.mean_for_level()
+            r = self.confidence_radius
+            mask = None if r is None else boundary_neighbourhood(mu, self.workspace, lvl, r)
+            area = expected_misclassified_area(mu, self.gp.grid_std, lvl, self.workspace.cell_area, mask=mask)
             if area * 1e6 < cfg.stop_mm2:
                 self.stopped = f"expected misclassified area {area * 1e6:.3f} mm^2 < {cfg.stop_mm2:g} mm^2"
 
@@ -346,6 +360,15 @@ class Session:
             gp = self.exact_gp()
             y = y - (gp.trend(gp.X) - gp.beta()[0])
         return y
+
+    @property
+    def confidence_radius(self) -> float | None:
+        """The boundary neighbourhood's radius, metres (``None``: the whole grid)."""
+        r = self.config.confidence_radius
+        if r is None:
+            return None
+        ls = self.config.hyper.lengthscale
+        return float(r) * float(np.max(np.atleast_1d(np.asarray(ls, dtype=np.float64))))
 
     def exact_gp(self) -> GaussianProcess:
         """The session's model as the exact GP, for features only it offers (the trend)."""
