@@ -96,3 +96,49 @@ def test_stopping_rule_and_budget() -> None:
         SessionConfig(stop_mm2=-1.0)
     with pytest.raises(ConfigError, match="budget"):
         SessionConfig(budget=2)
+
+
+def test_boundary_neighbourhood_on_a_disk() -> None:
+    from palpate.confidence import boundary_neighbourhood
+
+    ws = thesis_workspace(nx=100, ny=50)
+    r = np.hypot(ws.grid[:, 0] - 0.025, ws.grid[:, 1] - 0.0125)
+    mu = 6e-3 - r
+    mask = boundary_neighbourhood(mu, ws, 0.0, 2e-3)
+    np.testing.assert_array_equal(mask[np.abs(r - 6e-3) < 1.8e-3], True)
+    np.testing.assert_array_equal(mask[np.abs(r - 6e-3) > 2.2e-3], False)
+    assert not boundary_neighbourhood(mu, ws, 1.0, 2e-3).any()  # no contour at that level
+    with pytest.raises(ConfigError, match="radius"):
+        boundary_neighbourhood(mu, ws, 0.0, 0.0)
+
+
+def test_masked_misclassified_area_and_sets() -> None:
+    from palpate.confidence import boundary_neighbourhood
+
+    ws = thesis_workspace(nx=100, ny=50)
+    r = np.hypot(ws.grid[:, 0] - 0.025, ws.grid[:, 1] - 0.0125)
+    g, r0, s = 100.0, 6e-3, 0.02
+    mu = g * (r0 - r)
+    sig = np.full_like(mu, s)
+    sig[r > 0.012] = 1.0  # "unexplored" far tissue: prior-size sigma
+    mask = boundary_neighbourhood(mu, ws, 0.0, 3e-3)
+    full = expected_misclassified_area(mu, sig, 0.0, ws.cell_area)
+    near = expected_misclassified_area(mu, sig, 0.0, ws.cell_area, mask=mask)
+    assert near < 0.1 * full
+    with pytest.raises(Exception, match="mask"):
+        expected_misclassified_area(mu, sig, 0.0, ws.cell_area, mask=mask[:10])
+    cs_full = confident_sets(mu, sig, ws, 0.0, z=2.0)
+    cs_near = confident_sets(mu, sig, ws, 0.0, z=2.0, mask=mask)
+    # Far tissue is classified by the estimate: the outside set grows, the band near the
+    # boundary is the same.
+    assert cs_near.outside.area > cs_full.outside.area
+    assert cs_near.mean_width_mm == pytest.approx(cs_full.mean_width_mm, abs=0.02)
+
+
+def test_session_confidence_radius() -> None:
+    ws = thesis_workspace(nx=60, ny=30)
+    with pytest.raises(ConfigError, match="confidence_radius"):
+        SessionConfig(confidence_radius=0.0)
+    s = Session(ws, SessionConfig(confidence_radius=2.0))
+    assert s.confidence_radius == pytest.approx(2.0 * s.config.hyper.lengthscale)
+    assert Session(ws, SessionConfig(confidence_radius=None)).confidence_radius is None

@@ -147,3 +147,75 @@ def test_plateau_level_validates_options() -> None:
         PlateauLevel(alpha=1.5)
     with pytest.raises(ConfigError, match="level must be"):
         SessionConfig(level="otsu")
+
+
+def _shallow_case(seed: int):
+    """25 % noise, inside samples reaching only 1.5 mm: the inner plateau is weakly observed."""
+    rng = np.random.default_rng(seed)
+    d = np.concatenate([rng.uniform(-6e-3, 0.0, 60), rng.uniform(0.0, 1.5e-3, 25)])
+    y = expit(3000.0 * d) + rng.normal(0.0, 0.25, len(d))
+    return d, y
+
+
+def test_saturated_refit_repairs_an_extrapolated_inner_plateau() -> None:
+    d, y = _shallow_case(17)
+    plain = fit_plateaus(d, y)
+    assert plain.level > 0.9 and plain.level_std > 0.05 * (plain.high - plain.low)  # the unstable fit
+    fit = PlateauLevel(saturate_above=0.05)._fit(d, y)
+    assert abs(fit.level - 0.5) < 0.1
+    assert fit.level_std < plain.level_std
+    assert fit.slope >= 2.0 / np.quantile(d[d > 0], 0.75) * 0.999
+    # A well-determined fit is left alone.
+    d2, y2 = _shallow_case(1)
+    assert PlateauLevel(saturate_above=0.05)._fit(d2, y2) == fit_plateaus(d2, y2)
+    # Off: the plain fit.
+    assert PlateauLevel(saturate_above=None)._fit(d, y) == plain
+
+
+def test_saturated_refit_reduces_level_error_over_seeds() -> None:
+    err_plain, err_sat = [], []
+    for s in range(20):
+        d, y = _shallow_case(s)
+        err_plain.append(abs(fit_plateaus(d, y).level - 0.5))
+        err_sat.append(abs(PlateauLevel(saturate_above=0.05)._fit(d, y).level - 0.5))
+    assert np.mean(err_sat) < np.mean(err_plain)
+    assert max(err_sat) < 0.2
+
+
+def test_fit_quality_gate_and_hold_last_good() -> None:
+    ws = thesis_workspace(nx=50, ny=50)
+    rng = np.random.default_rng(5)
+    r = np.hypot(ws.grid[:, 0] - 0.025, ws.grid[:, 1] - 0.0125)
+    mu = expit(1400.0 * (6e-3 - r))
+    X = ws.grid[rng.choice(len(ws.grid), 120, replace=False)]
+    rx = np.hypot(X[:, 0] - 0.025, X[:, 1] - 0.0125)
+    y = expit(1400.0 * (6e-3 - rx)) + rng.normal(0.0, 0.01, len(X))
+    rule = PlateauLevel(hold_last_good=True, max_rel_level_std=0.05)
+    h = rule.compute(mu, ws, X, y)
+    assert abs(h - 0.5) < 0.02 and rule.last_good_ is not None
+    # Noise only: degenerate; the last accepted level is held rather than the implicit one.
+    noise = rng.normal(0.0, 0.01, len(X))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no fallback warning when a level is held
+        h2 = rule.compute(rng.normal(0.0, 0.01, len(ws.grid)), ws, X, noise)
+    assert h2 == h and rule.fallback_reason_
+    # A gate so strict that no fit passes.
+    strict = PlateauLevel(max_rel_level_std=1e-9, warn=False)
+    h3 = strict.compute(mu, ws, X, y)
+    assert h3 == pytest.approx(implicit_level(mu, 0.5)) and "poorly determined" in strict.fallback_reason_
+
+
+def test_new_plateau_options_validate() -> None:
+    from palpate.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="max_rel_level_std"):
+        PlateauLevel(max_rel_level_std=0.0)
+    with pytest.raises(ConfigError, match="saturate_above"):
+        PlateauLevel(saturate_above=-1.0)
+    with pytest.raises(ConfigError, match="saturate_quantile"):
+        PlateauLevel(saturate_quantile=1.0)
+    rule = SessionConfig(level="plateau").level_rule()
+    assert isinstance(rule, PlateauLevel) and rule.saturate_above == 0.05
+    with pytest.raises(DegenerateFit, match="lower bound"):
+        d, y = _shallow_case(0)
+        fit_plateaus(d, 0.001 * d + np.random.default_rng(0).normal(0, 1e-6, len(d)), slope_bounds=(100.0, 200.0))

@@ -20,6 +20,8 @@ def one(tumor, noise, seed, method, bias):
         mask = boundary_neighbourhood(mu, ws, h, s.confidence_radius)
         out = {"ema": dict(grid=expected_misclassified_area(mu, s.gp.grid_std, h, ws.cell_area) * 1e6,
                            near=expected_misclassified_area(mu, s.gp.grid_std, h, ws.cell_area, mask=mask) * 1e6,
+                           near1=expected_misclassified_area(mu, s.gp.grid_std, h, ws.cell_area,
+                                                             mask=boundary_neighbourhood(mu, ws, h, 0.5 * s.confidence_radius)) * 1e6,
                            true=s.metrics(shape).error_mm2)}
         for m, r in (("simultaneous", "config"), ("pointwise", "config"), ("simultaneous-grid", None)):
             cs = session_confident_sets(s, method=m.split("-")[0], rng=seed, radius=r)
@@ -48,7 +50,7 @@ for k, L in agg.items():
         print(f"| {k[0]} noise {k[1]*100:g}% bias {k[2]*100:g}% | {k[3]} | {m} | {both}/{n} | {sum(o[m]['inside_ok'] for o in L)}/{n} | {sum(o[m]['outside_ok'] for o in L)}/{n} | {np.mean([o[m]['z'] for o in L]):.2f} | {np.mean([o[m]['mean_w'] for o in L]):.2f} / {np.mean([o[m]['max_w'] for o in L]):.2f} | {np.mean([o[m]['inside_area'] for o in L]):.1f} |")
 print("total", {m: f"{a}/{b} = {a/b:.3f}" for m,(a,b) in tot.items()})
 print()
-print("| cell | expected misclassified area, whole grid (mm^2) | within the neighbourhood (mm^2) | true symmetric difference (mm^2) |")
-print("|---|---|---|---|")
+print("| cell | expected misclassified area, whole grid (mm^2) | within 2 lengthscales (mm^2) | within 1 lengthscale (mm^2) | true symmetric difference (mm^2) |")
+print("|---|---|---|---|---|")
 for k, L in agg.items():
-    print(f"| {k[0]} noise {k[1]*100:g}% bias {k[2]*100:g}% | {np.mean([o['ema']['grid'] for o in L]):.1f} | {np.mean([o['ema']['near'] for o in L]):.2f} | {np.mean([o['ema']['true'] for o in L]):.2f} |")
+    print(f"| {k[0]} noise {k[1]*100:g}% bias {k[2]*100:g}% | {np.mean([o['ema']['grid'] for o in L]):.1f} | {np.mean([o['ema']['near'] for o in L]):.2f} | {np.mean([o['ema']['near1'] for o in L]):.2f} | {np.mean([o['ema']['true'] for o in L]):.2f} |")

@@ -281,10 +281,14 @@ def confident_sets(
 
     ``z`` is the band multiplier (see :func:`simultaneous_z`); ``level_std`` the level's
     standard error (measurement units); ``spacing`` (m) is the step along the boundary at
-    which the margin's width is measured.
+    which the margin's width is measured. Where ``mask`` (N,) is False the band has zero
+    width (the point is classified by the estimate ``mu > h``; see the module docstring
+    on the boundary neighbourhood).
     """
     m = np.asarray(mu, dtype=np.float64)
     sh = np.sqrt(np.asarray(sigma, dtype=np.float64) ** 2 + level_std**2)
+    if mask is not None:
+        sh = np.where(np.asarray(mask, dtype=bool).reshape(sh.shape), sh, 0.0)
     inside = region(m - z * sh, workspace, level)
     outside = region(-(m + z * sh), workspace, -level)
     both = shapely.unary_union([g for g in (inside, outside) if not g.is_empty]) if not (inside.is_empty and outside.is_empty) else MultiPolygon()
