@@ -219,3 +219,17 @@ def test_new_plateau_options_validate() -> None:
     with pytest.raises(DegenerateFit, match="lower bound"):
         d, y = _shallow_case(0)
         fit_plateaus(d, 0.001 * d + np.random.default_rng(0).normal(0, 1e-6, len(d)), slope_bounds=(100.0, 200.0))
+
+
+def test_saturated_refit_must_fit_as_well_with_a_residual_tolerance() -> None:
+    from palpate.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="saturate_residual_tol"):
+        PlateauLevel(saturate_residual_tol=-0.1)
+    for s in range(20):
+        d, y = _shallow_case(s)
+        plain = fit_plateaus(d, y)
+        fit = PlateauLevel(saturate_above=0.05, saturate_residual_tol=0.05)._fit(d, y)
+        assert fit == plain or fit.residual_std <= 1.05 * plain.residual_std
+    rule = SessionConfig(level="plateau").level_rule()
+    assert rule.saturate_residual_tol == 0.05

@@ -319,7 +319,11 @@ class PlateauLevel:
         boundary and the ``saturate_quantile`` quantile of the samples' distances (on the
         side where they reach less far): the plateaus must then be *observed* by the
         samples rather than extrapolated. The refit replaces the fit when its level is
-        better determined. Not applied to every fit: at low noise the adaptive samples
+        better determined and, with ``saturate_residual_tol``, when it fits the samples
+        as well (its robust residual scale at most ``1 + saturate_residual_tol`` times
+        the plain fit's): the data cannot tell the two apart, so the better determined
+        is preferred; a small tumor whose plateau is barely reached (2.5 mm radius at
+        10 % noise) fits worse under the forced saturation and keeps the plain fit. Not applied to every fit: at low noise the adaptive samples
         hug the boundary, the quantile is a fraction of a millimetre, and forcing a
         saturation there would force a step. ``None``: off.
 
@@ -347,6 +351,7 @@ class PlateauLevel:
         hold_last_good: bool = False,
         saturate_above: float | None = None,
         saturate_quantile: float = 0.75,
+        saturate_residual_tol: float | None = None,
     ) -> None:
         if not (0.0 < alpha < 1.0):
             raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
@@ -371,6 +376,9 @@ class PlateauLevel:
             raise ConfigError(f"saturate_quantile must be in (0, 1); got {saturate_quantile!r}")
         self.saturate_above = None if saturate_above is None else float(saturate_above)
         self.saturate_quantile = float(saturate_quantile)
+        if saturate_residual_tol is not None and not (saturate_residual_tol >= 0 and math.isfinite(saturate_residual_tol)):
+            raise ConfigError(f"saturate_residual_tol must be None or >= 0; got {saturate_residual_tol!r}")
+        self.saturate_residual_tol = None if saturate_residual_tol is None else float(saturate_residual_tol)
         self.last_good_: PlateauFit | None = None
         self.keep_best = bool(keep_best)
         if not (keep_best_slack >= 1.0 and math.isfinite(keep_best_slack)):
@@ -433,7 +441,10 @@ class PlateauLevel:
             refit = fit_plateaus(d, v, slope_bounds=(k_min, max(5.0e4, 2.0 * k_min)), reject_at_lower_bound=False)
         except DegenerateFit:
             return fit
-        return refit if refit.level_std < fit.level_std else fit
+        better = refit.level_std < fit.level_std
+        if self.saturate_residual_tol is not None:
+            better = better and refit.residual_std <= (1.0 + self.saturate_residual_tol) * fit.residual_std
+        return refit if better else fit
 
     def compute(self, mu: ArrayLike, workspace: Workspace, X: ArrayLike, y: ArrayLike) -> float:
         """The plateau level for grid mean ``mu`` (N,) and samples ``y`` (n,) at ``X`` (n, 2).

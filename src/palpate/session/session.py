@@ -130,6 +130,7 @@ class SessionConfig:
     level_max_rel_std: float | None = None
     level_hold_last_good: bool = False
     level_saturate_above: float | None = 0.05
+    level_saturate_residual_tol: float | None = 0.05
     stop_mm2: float | None = None
     confidence_radius: float | None = 2.0
     budget: int | None = None
@@ -193,7 +194,8 @@ class SessionConfig:
 
             return PlateauLevel(alpha=self.alpha, freeze_after=self.level_freeze_after, refit_final=self.level_refit_final,
                                 keep_best=self.level_keep_best, max_rel_level_std=self.level_max_rel_std,
-                                hold_last_good=self.level_hold_last_good, saturate_above=self.level_saturate_above)
+                                hold_last_good=self.level_hold_last_good, saturate_above=self.level_saturate_above,
+                                saturate_residual_tol=self.level_saturate_residual_tol)
         return ImplicitLevel(self.alpha)
 
     @property
