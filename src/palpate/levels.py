@@ -132,6 +132,7 @@ def fit_plateaus(
     min_samples: int = 8,
     min_per_side: int = 3,
     loss: str = "soft_l1",
+    reject_at_lower_bound: bool = True,
 ) -> PlateauFit:
     """Robust fit of ``y = low + (high - low) expit(k (d - d0))`` to samples.
 
@@ -150,6 +151,9 @@ def fit_plateaus(
         ``scipy.optimize.least_squares`` loss; the default ``soft_l1`` is applied with
         ``f_scale`` = 1.5 x the MAD-based residual scale of a first plain fit, so that a
         few outliers do not move the plateaus.
+    reject_at_lower_bound:
+        A slope at its lower bound is degenerate (the plateaus are extrapolated); pass
+        False when the lower bound is itself chosen so that the plateaus are observed.
 
     Returns the :class:`PlateauFit`; raises :class:`DegenerateFit` when the data cannot
     determine both plateaus.
@@ -207,7 +211,7 @@ def fit_plateaus(
     rstd = float(np.median(np.abs(r - np.median(r)))) * 1.4826
     if not high > low:
         raise DegenerateFit(f"plateau fit found no step: low {low:.4g} >= high {high:.4g}")
-    if k <= lo_k * 1.02:
+    if reject_at_lower_bound and k <= lo_k * 1.02:
         raise DegenerateFit(f"plateau fit slope {k:.3g} /m is at its lower bound {lo_k:.3g} /m: the plateaus are extrapolated")
     level = 0.5 * (low + high)
     if not (float(y.min()) < level < float(y.max())):
@@ -295,6 +299,34 @@ class PlateauLevel:
         (the fit has found noise, not a stiff inclusion: the search region is assumed to
         be chosen around the tumor, with more healthy tissue than tumor).
 
+    max_rel_level_std:
+        A fit whose level's standard error exceeds this fraction of its contrast
+        ``high - low`` is degenerate (poorly determined: typically a shallow slope traded
+        against an extrapolated inner plateau at high noise). ``None``: no such check.
+    hold_last_good:
+        On a degenerate fit, keep the level of the last accepted fit of this session
+        (``last_good_``) instead of falling back to the implicit level, which itself
+        breaks at high noise (the extremes of mu are noise). Only the first accepted fit
+        of a session comes from the implicit start; no fit is ever preferred over a newer
+        accepted one (unlike ``keep_best``).
+
+    saturate_above, saturate_quantile:
+        A fit whose level's standard error exceeds ``saturate_above`` times its contrast
+        ``high - low`` is poorly determined (at 25 % noise: a shallow slope traded against
+        an inner plateau 1.4-1.7 times the true one, the level's standard error 10-30 %
+        of the contrast against 2-7 % for a good fit). It is refitted with the slope's
+        lower bound raised so that the sigmoid rises from 12 % to 88 % between the
+        boundary and the ``saturate_quantile`` quantile of the samples' distances (on the
+        side where they reach less far): the plateaus must then be *observed* by the
+        samples rather than extrapolated. The refit replaces the fit when its level is
+        better determined and, with ``saturate_residual_tol``, when it fits the samples
+        as well (its robust residual scale at most ``1 + saturate_residual_tol`` times
+        the plain fit's): the data cannot tell the two apart, so the better determined
+        is preferred; a small tumor whose plateau is barely reached (2.5 mm radius at
+        10 % noise) fits worse under the forced saturation and keeps the plain fit. Not applied to every fit: at low noise the adaptive samples
+        hug the boundary, the quantile is a fraction of a millimetre, and forcing a
+        saturation there would force a step. ``None``: off.
+
     Learned state (sklearn style, trailing underscore): ``level_``, ``fit_`` (the last
     :class:`PlateauFit` or None), ``fallback_reason_`` (why the last call fell back, or
     None), ``frozen_`` (the frozen level or None).
@@ -315,6 +347,11 @@ class PlateauLevel:
         max_inside_fraction: float = 0.5,
         keep_best: bool = False,
         keep_best_slack: float = 1.25,
+        max_rel_level_std: float | None = None,
+        hold_last_good: bool = False,
+        saturate_above: float | None = None,
+        saturate_quantile: float = 0.75,
+        saturate_residual_tol: float | None = None,
     ) -> None:
         if not (0.0 < alpha < 1.0):
             raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
@@ -329,6 +366,20 @@ class PlateauLevel:
         if not (0.0 < max_inside_fraction <= 1.0):
             raise ConfigError(f"max_inside_fraction must be in (0, 1]; got {max_inside_fraction!r}")
         self.max_inside_fraction = float(max_inside_fraction)
+        if max_rel_level_std is not None and not (max_rel_level_std > 0 and math.isfinite(max_rel_level_std)):
+            raise ConfigError(f"max_rel_level_std must be None or positive; got {max_rel_level_std!r}")
+        self.max_rel_level_std = None if max_rel_level_std is None else float(max_rel_level_std)
+        self.hold_last_good = bool(hold_last_good)
+        if saturate_above is not None and not (saturate_above > 0 and math.isfinite(saturate_above)):
+            raise ConfigError(f"saturate_above must be None or positive; got {saturate_above!r}")
+        if not (0.0 < saturate_quantile < 1.0):
+            raise ConfigError(f"saturate_quantile must be in (0, 1); got {saturate_quantile!r}")
+        self.saturate_above = None if saturate_above is None else float(saturate_above)
+        self.saturate_quantile = float(saturate_quantile)
+        if saturate_residual_tol is not None and not (saturate_residual_tol >= 0 and math.isfinite(saturate_residual_tol)):
+            raise ConfigError(f"saturate_residual_tol must be None or >= 0; got {saturate_residual_tol!r}")
+        self.saturate_residual_tol = None if saturate_residual_tol is None else float(saturate_residual_tol)
+        self.last_good_: PlateauFit | None = None
         self.keep_best = bool(keep_best)
         if not (keep_best_slack >= 1.0 and math.isfinite(keep_best_slack)):
             raise ConfigError(f"keep_best_slack must be >= 1; got {keep_best_slack!r}")
@@ -375,6 +426,26 @@ class PlateauLevel:
         self._key = key
         return self.level_
 
+    def _fit(self, d: F64, v: F64) -> PlateauFit:
+        fit = fit_plateaus(d, v)
+        if self.saturate_above is None or fit.level_std <= self.saturate_above * (fit.high - fit.low):
+            return fit
+        # Poorly determined: refit with the plateaus observed, keep the better determined.
+        din, dout = d[d > 0], -d[d < 0]
+        q = self.saturate_quantile
+        reach = min(float(np.quantile(din, q)), float(np.quantile(dout, q)))
+        k_min = 2.0 / max(reach, 1e-6)
+        if k_min <= fit.slope:
+            return fit
+        try:
+            refit = fit_plateaus(d, v, slope_bounds=(k_min, max(5.0e4, 2.0 * k_min)), reject_at_lower_bound=False)
+        except DegenerateFit:
+            return fit
+        better = refit.level_std < fit.level_std
+        if self.saturate_residual_tol is not None:
+            better = better and refit.residual_std <= (1.0 + self.saturate_residual_tol) * fit.residual_std
+        return refit if better else fit
+
     def compute(self, mu: ArrayLike, workspace: Workspace, X: ArrayLike, y: ArrayLike) -> float:
         """The plateau level for grid mean ``mu`` (N,) and samples ``y`` (n,) at ``X`` (n, 2).
 
@@ -399,9 +470,15 @@ class PlateauLevel:
                 d = signed_distance_to_level(P, m, workspace, h)
                 if not np.all(np.isfinite(d)):
                     raise DegenerateFit(f"the mean has no contour at level {h:.4g}")
-                fit = fit_plateaus(d, v)
+                fit = self._fit(d, v)
                 if not (lo < fit.level < hi):
                     raise DegenerateFit(f"plateau midpoint {fit.level:.4g} lies outside the mean's range [{lo:.4g}, {hi:.4g}]")
+                if (self.max_rel_level_std is not None
+                        and fit.level_std > self.max_rel_level_std * (fit.high - fit.low)):
+                    raise DegenerateFit(
+                        f"the plateau level's standard error {fit.level_std:.3g} exceeds "
+                        f"{self.max_rel_level_std:g} x its contrast {fit.high - fit.low:.3g}: the fit is poorly determined"
+                    )
                 frac = float(np.mean(m > fit.level))
                 if frac > self.max_inside_fraction:
                     raise DegenerateFit(
@@ -414,11 +491,15 @@ class PlateauLevel:
                     break
         except DegenerateFit as exc:
             self.fallback_reason_ = str(exc)
+            if self.hold_last_good and self.last_good_ is not None:
+                self.level_std_ = self.last_good_.level_std
+                return self.last_good_.level
             if self.warn:
                 warnings.warn(f"plateau level: {exc}; using the implicit level (alpha = {self.alpha})",
                               LevelFallbackWarning, stacklevel=3)
             return h0
         self.fit_ = fit
         assert fit is not None
+        self.last_good_ = fit
         self.level_std_ = fit.level_std
         return h
