@@ -32,14 +32,13 @@ import numpy as np
 from palpate.boundary import evaluate
 from palpate.geometry import Shape, Workspace
 from palpate.gp.factory import make_model
-from palpate.gp.model import GPHyperparameters
 from palpate.robot.routines import adaptive_palpation, raster_scan, register_plane
 from palpate.robot.safety import PalpationController, SafetyLimits
 from palpate.robot.sensing import SimulatedProbe, TissuePlane
 from palpate.robot.sim import SimulatedRobot
 from palpate.session.maps import delaunay_map, map_region
-from palpate.session.runner import tumor_shape
-from palpate.session.session import Session, SessionConfig
+from palpate.session.runner import physical_session_config, tumor_shape
+from palpate.session.session import Session
 from palpate.tissue.model import SigmoidTissue
 
 __all__ = ["THESIS_TABLE32", "Table32Config", "MethodResult", "run_table32", "table32"]
@@ -147,17 +146,7 @@ def _ils(cfg: Table32Config, tumor: str) -> MethodResult:
     for trial in range(cfg.trials):
         t0 = time.perf_counter()
         robot, ctrl, shape, ws = _setup(cfg, tumor, probe_seed=cfg.seed * 1000 + trial + 1)
-        sc = SessionConfig(
-            algorithm="ils-ucb",
-            gamma=0.5,
-            alpha=0.7,
-            batch_size=10,
-            n_initial=16,
-            initial="grid",
-            iterations=cfg.iterations,
-            hyper=GPHyperparameters(lengthscale=2.5e-3, noise_std=max(cfg.noise, 0.01)),
-            seed=cfg.seed * 1000 + trial,
-        )
+        sc = physical_session_config(iterations=cfg.iterations, noise_std=max(cfg.noise, 0.01), seed=cfg.seed * 1000 + trial)
         expected = int(sc.n_initial + sc.iterations * sc.batch_size * (1 + 8e-3 / cfg.spacing))
         model = make_model(expected, ws.grid, hyper=sc.hyper, mean=sc.mean, bounds=ws.bounds, kind=cfg.model,  # type: ignore[arg-type]
                            sample_spacing=cfg.spacing)

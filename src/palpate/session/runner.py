@@ -131,21 +131,28 @@ class RunSpec:
         return cls(**d)
 
 
-def physical_protocol(**changes: Any) -> RunSpec:
-    """The thesis's physical protocol (section 3.5) as a :class:`RunSpec`: 5.4 x 4.9 cm,
-    16 initial points on a uniform grid, 20 iterations of batch 10, ILS-UCB with
-    gamma = 0.5 and alpha = 0.7, sliding at 5 mm/s with one sample per mm."""
-    session = changes.pop("session", None) or SessionConfig(
+def physical_session_config(*, iterations: int = 20, noise_std: float = 0.05, seed: int = 0) -> SessionConfig:
+    """The session of the thesis's physical protocol (section 3.5): 16 initial points on
+    a uniform grid, ``iterations`` batches of 10, ILS-UCB with gamma = 0.5, alpha = 0.7;
+    ``noise_std`` is the GP's noise as a fraction of the observed range."""
+    return SessionConfig(
         algorithm="ils-ucb",
         gamma=0.5,
         alpha=0.7,
         batch_size=10,
         n_initial=16,
         initial="grid",
-        iterations=20,
-        hyper=GPHyperparameters(lengthscale=2.5e-3, noise_std=0.05),
-        seed=changes.pop("seed", 0),
+        iterations=iterations,
+        hyper=GPHyperparameters(lengthscale=2.5e-3, noise_std=noise_std),
+        seed=seed,
     )
+
+
+def physical_protocol(**changes: Any) -> RunSpec:
+    """The thesis's physical protocol (section 3.5) as a :class:`RunSpec`: 5.4 x 4.9 cm,
+    the session of :func:`physical_session_config`, sliding at 5 mm/s with one sample
+    per mm."""
+    session = changes.pop("session", None) or physical_session_config(seed=changes.pop("seed", 0))
     return RunSpec(session=session, **changes)
 
 
