@@ -233,3 +233,79 @@ def test_saturated_refit_must_fit_as_well_with_a_residual_tolerance() -> None:
         assert fit == plain or fit.residual_std <= 1.05 * plain.residual_std
     rule = SessionConfig(level="plateau").level_rule()
     assert rule.saturate_residual_tol == 0.05
+
+
+# --- leave-one-out distances (option, off by default) -------------------------------
+
+def _loo_gp(mean: str = "zero"):
+    from palpate.gp.model import GaussianProcess, GPHyperparameters
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(0.0, 0.02, (25, 2))
+    y = np.sin(300.0 * X[:, 0]) + 0.1 * rng.standard_normal(25)
+    hp = GPHyperparameters(lengthscale=4e-3, noise_std=0.1)
+    grid = np.column_stack([a.ravel() for a in np.meshgrid(np.linspace(0, 0.02, 9), np.linspace(0, 0.02, 7))])
+    make = lambda: GaussianProcess(hp, grid=grid, mean=mean, scale="absolute")  # noqa: E731
+    return make, X, y
+
+
+def test_loo_mean_equals_a_refit_without_the_point() -> None:
+    make, X, y = _loo_gp()
+    gp = make().fit(X, y)
+    loo = gp.loo_mean()
+    W, c = gp.loo_grid_influence()
+    for i in range(len(y)):
+        keep = np.arange(len(y)) != i
+        ref = make().fit(X[keep], y[keep])
+        assert loo[i] == pytest.approx(ref.predict(X[i:i + 1])[0][0], abs=1e-10)
+        np.testing.assert_allclose(gp.grid_mean - W[i] * c[i], ref.grid_mean, atol=1e-10)
+
+
+def test_loo_signed_distance_removes_a_samples_own_pull() -> None:
+    """One outlier on a flat healthy field makes its own island; without it there is none."""
+    from palpate.gp.model import GaussianProcess, GPHyperparameters
+    from palpate.levels import loo_signed_distance
+
+    ws = thesis_workspace(nx=100, ny=50)
+    disk = Shape.disk((0.015, 0.0125), radius=5e-3)
+    tissue = SigmoidTissue(disk, ws)
+    rng = np.random.default_rng(0)
+    X = np.vstack([rng.uniform([0.002, 0.002], [0.048, 0.023], (120, 2)), [[0.038, 0.0125]]])
+    y = tissue.truth(X)
+    y[-1] = 1.0  # a noisy reading far outside the disk (the true value is 0)
+    gp = GaussianProcess(GPHyperparameters(lengthscale=3e-3, noise_std=0.05), grid=ws.grid, mean="zero").fit(X, y)
+    mu = gp.grid_mean
+    d = signed_distance_to_level(X, mu, ws, 0.5)
+    W, c = gp.loo_grid_influence()
+    dl = loo_signed_distance(d, X, mu, ws, 0.5, W, c, 6e-3)
+    assert d[-1] > 0  # the outlier is "inside" its own contour
+    assert dl[-1] < -6e-3 + 1e-9  # without it: outside, at least the window away (the disk is 18 mm off)
+    # samples with no contour within the window (far from the disk and the island) keep theirs
+    far = (d[:-1] < -8e-3) & (np.hypot(*(X[:-1] - X[-1]).T) > 12e-3)
+    assert far.sum() > 10
+    np.testing.assert_array_equal(dl[:-1][far], d[:-1][far])
+
+
+def test_loo_option_in_a_session_and_validation() -> None:
+    from palpate.errors import ConfigError
+
+    ws = thesis_workspace(nx=60, ny=60)
+    shape = Shape.disk((0.025, 0.0125), radius=6e-3)
+    tissue = SigmoidTissue(shape, ws, noise=0.05)
+    for loo in (True, "final"):
+        s = Session(ws, SessionConfig(level="plateau", level_loo=loo, iterations=4, seed=2))
+        rng = np.random.default_rng(1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LevelFallbackWarning)
+            while not s.done:
+                plan = s.ask()
+                s.tell(plan.points, tissue.measure(plan.points, rng))
+            h = s.level()
+        assert isinstance(s.level_rule, PlateauLevel) and s.level_rule.loo == loo
+        assert 0.3 < h < 0.7
+    with pytest.raises(ConfigError, match="level_loo"):
+        SessionConfig(level_loo="yes")
+    with pytest.raises(ConfigError, match="loo"):
+        PlateauLevel(loo="always")
+    with pytest.raises(ConfigError, match="loo_radius"):
+        PlateauLevel(loo_radius=0.0)

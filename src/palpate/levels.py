@@ -58,6 +58,7 @@ __all__ = [
     "fit_plateaus",
     "isolines",
     "signed_distance_to_level",
+    "loo_signed_distance",
     "PlateauLevel",
 ]
 
@@ -263,6 +264,65 @@ def signed_distance_to_level(
     return np.where(inside, dist, -dist)
 
 
+def loo_signed_distance(
+    distance: ArrayLike,
+    points: ArrayLike,
+    mu: ArrayLike,
+    workspace: Workspace,
+    level: float,
+    weights: ArrayLike,
+    coef: ArrayLike,
+    radius: float,
+) -> F64:
+    """Each sample's signed distance to the contour of the mean estimated *without* it.
+
+    ``mu_-i = mu - weights[i] * coef[i]`` on the grid (the closed-form leave-one-out
+    mean, :meth:`palpate.gp.GaussianProcess.loo_grid_influence`). The contour
+    ``{mu_-i = level}`` is traced in a window of half-width ``radius`` around sample
+    ``i`` (one sample moves the mean only within a few lengthscales); the sign is the
+    side of ``x_i`` under ``mu_-i``. Where the window holds no contour the sample is far
+    from the boundary and keeps its plain distance ``distance[i]`` (clipped to at least
+    ``radius`` in magnitude, on the side ``mu_-i`` puts it).
+    """
+    d = np.asarray(distance, dtype=np.float64).reshape(-1).copy()
+    P = as_points(points)
+    W = np.asarray(weights, dtype=np.float64)
+    c = np.asarray(coef, dtype=np.float64).reshape(-1)
+    z = np.asarray(mu, dtype=np.float64).reshape(workspace.ny, workspace.nx)
+    xs, ys = workspace.axes
+    dx, dy = float(xs[1] - xs[0]), float(ys[1] - ys[0])
+    rx, ry = int(math.ceil(radius / dx)) + 1, int(math.ceil(radius / dy)) + 1
+    for i, (px, py) in enumerate(P):
+        jx = int(np.clip(round((px - xs[0]) / dx), 0, workspace.nx - 1))
+        jy = int(np.clip(round((py - ys[0]) / dy), 0, workspace.ny - 1))
+        x0, x1 = max(0, jx - rx), min(workspace.nx, jx + rx + 1)
+        y0, y1 = max(0, jy - ry), min(workspace.ny, jy + ry + 1)
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            continue
+        wi = W[i].reshape(workspace.ny, workspace.nx)[y0:y1, x0:x1]
+        sub = z[y0:y1, x0:x1] - wi * c[i]
+        sx, sy = xs[x0:x1], ys[y0:y1]
+        # the side of x_i under mu_-i (bilinear interpolation on the window)
+        fx = float(np.clip((px - sx[0]) / dx, 0, len(sx) - 1 - 1e-9))
+        fy = float(np.clip((py - sy[0]) / dy, 0, len(sy) - 1 - 1e-9))
+        ix, iy = int(fx), int(fy)
+        tx, ty = fx - ix, fy - iy
+        ix1, iy1 = min(ix + 1, len(sx) - 1), min(iy + 1, len(sy) - 1)
+        val = ((1 - tx) * (1 - ty) * sub[iy, ix] + tx * (1 - ty) * sub[iy, ix1]
+               + (1 - tx) * ty * sub[iy1, ix] + tx * ty * sub[iy1, ix1])
+        inside = val > level
+        gen = contourpy.contour_generator(sx, sy, sub, line_type=contourpy.LineType.Separate)
+        lines = [ln for ln in gen.lines(level) if len(ln) >= 2]
+        if lines:
+            dist = float(shapely.distance(MultiLineString(lines), shapely.points(px, py)))
+            if dist <= radius or (d[i] > 0) != inside:
+                d[i] = dist if inside else -dist
+                continue
+        mag = max(abs(d[i]), radius) if (d[i] > 0) != inside else abs(d[i])
+        d[i] = mag if inside else -mag
+    return d
+
+
 class PlateauLevel:
     """The data-driven level: the midpoint of a robust sigmoid fit (see the module docstring).
 
@@ -327,6 +387,21 @@ class PlateauLevel:
         hug the boundary, the quantile is a fraction of a millimetre, and forcing a
         saturation there would force a step. ``None``: off.
 
+    loo, loo_radius:
+        ``True``: measure each sample's signed distance to the boundary estimated
+        *without* that sample (the closed-form leave-one-out mean of the exact GP,
+        :func:`loo_signed_distance`, contours traced within ``2 loo_radius`` metres of
+        the sample; the session sets ``loo_radius`` to one lengthscale). ``"final"``: only
+        in the fit of the finished session. The boundary the plain distances are taken to
+        is fitted to the same noisy samples; a sample pulls the contour towards itself,
+        so the fitted sigmoid is too steep (1.1-1.5x the true slope at 10 % noise). The
+        leave-one-out distances remove that (measured: the final samples' fit comes back
+        to the true slope) but not the level's scatter, which a fit to the *true*
+        distances of the same samples shows as well, and the leave-one-out distances are
+        noisier (the level's standard error doubles): in the loop the errors got worse
+        at 10 % and 25 % noise (docs/beyond.md). Off by default; needs the exact GP
+        (otherwise the plain distances are used).
+
     Learned state (sklearn style, trailing underscore): ``level_``, ``fit_`` (the last
     :class:`PlateauFit` or None), ``fallback_reason_`` (why the last call fell back, or
     None), ``frozen_`` (the frozen level or None).
@@ -352,7 +427,15 @@ class PlateauLevel:
         saturate_above: float | None = None,
         saturate_quantile: float = 0.75,
         saturate_residual_tol: float | None = None,
+        loo: bool | str = False,
+        loo_radius: float = 3.5e-3,
     ) -> None:
+        if loo not in (False, True, "final"):
+            raise ConfigError(f"loo must be False, True or 'final'; got {loo!r}")
+        self.loo = loo
+        if not (loo_radius > 0 and math.isfinite(loo_radius)):
+            raise ConfigError(f"loo_radius must be positive; got {loo_radius!r}")
+        self.loo_radius = float(loo_radius)
         if not (0.0 < alpha < 1.0):
             raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
         if not (isinstance(iterations, int) and iterations >= 1):
@@ -410,8 +493,10 @@ class PlateauLevel:
         if self.frozen_ is not None and not (self.refit_final and session.done):
             self.level_ = self.frozen_
         else:
+            use_loo = self.loo is True or (self.loo == "final" and session.done)
+            infl = session.loo_influence() if use_loo else None
             self.level_ = self.compute(session.mean_for_level(), session.workspace,
-                                       session.gp.X, session.values_for_level())
+                                       session.gp.X, session.values_for_level(), loo_influence=infl)
             if self.keep_best and self.fit_ is not None:
                 if self.best_ is None or self.fit_.level_std <= self.keep_best_slack * self.best_.level_std:
                     self.best_ = self.fit_
@@ -446,8 +531,12 @@ class PlateauLevel:
             better = better and refit.residual_std <= (1.0 + self.saturate_residual_tol) * fit.residual_std
         return refit if better else fit
 
-    def compute(self, mu: ArrayLike, workspace: Workspace, X: ArrayLike, y: ArrayLike) -> float:
+    def compute(self, mu: ArrayLike, workspace: Workspace, X: ArrayLike, y: ArrayLike,
+                *, loo_influence: tuple[ArrayLike, ArrayLike] | None = None) -> float:
         """The plateau level for grid mean ``mu`` (N,) and samples ``y`` (n,) at ``X`` (n, 2).
+
+        ``loo_influence`` ``(W, c)``: the distances are taken to the leave-one-out contours
+        (:func:`loo_signed_distance`, windows of half-width ``2 loo_radius``).
 
         Updates ``fit_`` and ``fallback_reason_``; never raises for a degenerate fit (it
         falls back to the implicit level), only ``NoContrastError`` for a flat map.
@@ -470,6 +559,9 @@ class PlateauLevel:
                 d = signed_distance_to_level(P, m, workspace, h)
                 if not np.all(np.isfinite(d)):
                     raise DegenerateFit(f"the mean has no contour at level {h:.4g}")
+                if loo_influence is not None:
+                    d = loo_signed_distance(d, P, m, workspace, h, loo_influence[0], loo_influence[1],
+                                            2.0 * self.loo_radius)
                 fit = self._fit(d, v)
                 if not (lo < fit.level < hi):
                     raise DegenerateFit(f"plateau midpoint {fit.level:.4g} lies outside the mean's range [{lo:.4g}, {hi:.4g}]")

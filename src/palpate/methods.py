@@ -5,20 +5,23 @@ A method is a set of overrides of :class:`palpate.experiments.trial.TrialSpec` (
 fields), so every method runs on the same protocol, seeds and simulated tissue, and a
 table compares them trial by trial (common random numbers).
 
-=================  =====================================================================
-name               what it is
-=================  =====================================================================
-``ils-ucb``        the thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2 (the baseline)
-``evr``, ``ucb``   the thesis's other two algorithms
-``beyond``         data-driven: 2 EVR batches (exploration), then ILS-UCB; the plateau
-                   level; 3.5 mm lengthscale. Needs no Ymin, Ymax or slope.
-``beyond-bias``    ``beyond`` with the bias-aware model (linear trend, detrended mean)
-``beyond-known``   ``beyond`` with the level known (a calibrated probe; 0.5 for the
-                   simulator's unit range)
-``beyond-mcp``     ``beyond`` but misclassification probability after the EVR batches
-``ils-plateau``    ablation: the thesis's ILS-UCB with only the plateau level
-``ils-bias``       ablation: the thesis's ILS-UCB with only the bias-aware model
-=================  =====================================================================
+=====================  =====================================================================
+name                   what it is
+=====================  =====================================================================
+``ils-ucb``            the thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2 (the baseline)
+``evr``, ``ucb``       the thesis's other two algorithms
+``beyond``             data-driven: 2 EVR batches (exploration), then ILS-UCB; the plateau
+                       level; 3.5 mm lengthscale. Needs no Ymin, Ymax or slope.
+``beyond-bias``        ``beyond`` with the bias-aware model (linear trend, detrended mean)
+``beyond-known``       ``beyond`` with the level known (a calibrated probe; 0.5 for the
+                       simulator's unit range)
+``beyond-mcp``         ``beyond`` but misclassification probability after the EVR batches
+``beyond-loo``         ablation: ``beyond`` with leave-one-out distances in every plateau fit
+                       (``level_loo=True``; measured worse at 10 % and 25 % noise)
+``beyond-loo-final``   ablation: leave-one-out distances in the final fit only
+``ils-plateau``        ablation: the thesis's ILS-UCB with only the plateau level
+``ils-bias``           ablation: the thesis's ILS-UCB with only the bias-aware model
+=====================  =====================================================================
 
 Any acquisition name or schedule string (``"ils-ucb:3,misclassification"``) is also
 accepted as a method: the thesis's protocol with that acquisition.
@@ -86,6 +89,10 @@ METHODS: Mapping[str, Method] = MappingProxyType({
                _with_extra(_BEYOND, bias_aware=True)),
         Method("beyond-known", "beyond with the known level (calibrated probe)",
                _with_extra(_BEYOND, level="known", known_level=SIMULATOR_LEVEL), data_driven=False),
+        Method("beyond-loo", "beyond with leave-one-out distances in the plateau fit",
+               _with_extra(_BEYOND, level_loo=True)),
+        Method("beyond-loo-final", "beyond with leave-one-out distances in the final plateau fit only",
+               _with_extra(_BEYOND, level_loo="final")),
         Method("beyond-mcp", "2 EVR batches then misclassification probability, plateau level, 3.5 mm",
                {**_BEYOND, "algorithm": "evr:2,misclassification"}),
         Method("ils-plateau", "ablation: thesis ILS-UCB + plateau level only", {"algorithm": "ils-ucb", "extra": {"level": "plateau"}}),

@@ -508,6 +508,46 @@ class GaussianProcess:
         A[np.diag_indices(p)] += 1e-10 * max(1.0, float(np.trace(A)) / p)
         return np.asarray(np.linalg.solve(A, B.T @ self._a[:n]), dtype=np.float64)
 
+    def _loo_parts(self) -> tuple[F64, F64, F64]:
+        """``(Kinv, alpha, c)``: ``K^-1``, ``alpha = K^-1 (y - H beta)``, ``c = alpha / diag(K^-1)``."""
+        n = self.n
+        L = self._L[:n, :n]
+        beta = self.beta()
+        resid = self._y[:n] - (_basis(self._X[:n], self.mean_kind, self._origin, self._span) @ beta if self.p else 0.0)
+        Kinv = cho_solve((L, True), np.eye(n), check_finite=False)
+        alpha = Kinv @ resid
+        return Kinv, alpha, alpha / np.diag(Kinv)
+
+    def loo_mean(self) -> F64:
+        """Leave-one-out predictive means (n,) at the training inputs, y units.
+
+        ``mu_-i(x_i) = y_i - [K^-1 (y - H beta)]_i / [K^-1]_ii`` (Rasmussen & Williams
+        2006, eq. 5.12), with ``K`` the (noisy) training covariance. The hyperparameters
+        (and with ``scale="range"`` the data scale) and the mean coefficients ``beta`` are
+        held at their all-data values (exact for ``mean="zero"``; for the other bases the
+        refit of ``beta`` without one sample is neglected).
+        """
+        if self.n == 0:
+            return np.empty(0)
+        _, _, c = self._loo_parts()
+        return np.asarray(self._y[: self.n] - c, dtype=np.float64)
+
+    def loo_grid_influence(self) -> tuple[F64, F64]:
+        """``(W, c)`` with ``mu_-i(grid) = grid_mean - W[i] * c[i]``: the grid mean without sample ``i``.
+
+        ``W`` (n, N) holds the predictor's weights ``[k(grid, X) K^-1]^T`` (row ``i``: how
+        much the grid mean moves per unit of ``y_i``) and ``c = alpha / diag(K^-1)`` (n,),
+        ``alpha = K^-1 (y - H beta)``; ``beta`` held fixed, as in :meth:`loo_mean`.
+        """
+        self._require_grid()
+        n = self.n
+        if n == 0:
+            return np.empty((0, self.n_grid)), np.empty(0)
+        assert self._V is not None
+        W = solve_triangular(self._L[:n, :n], self._V[:n], lower=True, trans="T", check_finite=False)
+        _, _, c = self._loo_parts()
+        return np.asarray(W, dtype=np.float64), np.asarray(c, dtype=np.float64)
+
     def _require_grid(self) -> None:
         if self.grid is None:
             raise ConfigError("this GP was made without a grid; use predict(points)")

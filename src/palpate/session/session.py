@@ -96,7 +96,8 @@ class SessionConfig:
       :func:`palpate.acquisition.parse_acquisition`).
     * ``level="plateau"``: the data-driven :class:`palpate.levels.PlateauLevel`, frozen
       from iteration ``level_freeze_after`` on (``None``: never), refitted once at the
-      end when ``level_refit_final``.
+      end when ``level_refit_final``; ``level_loo`` (``True`` / ``"final"``, off by
+      default: measured worse) takes the fit's distances to the leave-one-out boundary.
     * ``bias_aware=True``: the GP gets a linear trend ``[1, x, y] beta`` with a vague
       prior (universal kriging; implies ``mean="linear"``), and the level, the region
       and the acquisition use the *detrended* mean ``mu - (H beta - beta_0)``.
@@ -130,6 +131,7 @@ class SessionConfig:
     level_hold_last_good: bool = False
     level_saturate_above: float | None = 0.05
     level_saturate_residual_tol: float | None = 0.05
+    level_loo: bool | str = False
     stop_mm2: float | None = None
     confidence_radius: float | None = 2.0
     budget: int | None = None
@@ -158,6 +160,8 @@ class SessionConfig:
             raise ConfigError(f"bias_aware=True uses mean='linear'; got mean={self.mean!r}")
         if self.level_freeze_after is not None and not (isinstance(self.level_freeze_after, int) and self.level_freeze_after >= 0):
             raise ConfigError(f"level_freeze_after must be None or an integer >= 0; got {self.level_freeze_after!r}")
+        if self.level_loo not in (False, True, "final"):
+            raise ConfigError(f"level_loo must be False, True or 'final'; got {self.level_loo!r}")
         if self.confidence_radius is not None and not (isinstance(self.confidence_radius, int | float)
                                                        and math.isfinite(self.confidence_radius) and self.confidence_radius > 0):
             raise ConfigError(f"confidence_radius must be None or a positive number of lengthscales; got {self.confidence_radius!r}")
@@ -194,7 +198,8 @@ class SessionConfig:
             return PlateauLevel(alpha=self.alpha, freeze_after=self.level_freeze_after, refit_final=self.level_refit_final,
                                 keep_best=self.level_keep_best, max_rel_level_std=self.level_max_rel_std,
                                 hold_last_good=self.level_hold_last_good, saturate_above=self.level_saturate_above,
-                                saturate_residual_tol=self.level_saturate_residual_tol)
+                                saturate_residual_tol=self.level_saturate_residual_tol, loo=self.level_loo,
+                                loo_radius=float(np.max(np.atleast_1d(np.asarray(self.hyper.lengthscale, dtype=np.float64)))))
         return ImplicitLevel(self.alpha)
 
     @property
@@ -361,6 +366,16 @@ class Session:
             gp = self.exact_gp()
             y = y - (gp.trend(gp.X) - gp.beta()[0])
         return y
+
+    def loo_influence(self) -> tuple[F64, F64] | None:
+        """``(W, c)`` of :meth:`palpate.gp.GaussianProcess.loo_grid_influence` (exact GP only, else ``None``).
+
+        The grid mean without sample ``i`` is ``mean_for_level() - W[i] c[i]`` (the trend
+        held fixed).
+        """
+        if not isinstance(self.gp, GaussianProcess) or self.gp.n == 0 or self.gp.grid is None:
+            return None
+        return self.gp.loo_grid_influence()
 
     @property
     def confidence_radius(self) -> float | None:
