@@ -80,13 +80,14 @@ def test_variance_only_update_equals_a_full_refit():
     X, y, grid = _data()
     hp = GPHyperparameters(noise_std=0.05)
     gp = GaussianProcess(hp, grid=grid).add(X[:20], y[:20])
+    mean_before = gp.grid_mean.copy()
     f = gp.fantasy()
     for x in X[20:30]:
         f.add(x)
     ref = GaussianProcess(hp, grid=grid).add(X[:30], y[:30])
     # Variances in units of the signal variance (the scale depends on the y values told).
     assert np.allclose(f.variance / gp.signal_variance, ref.grid_variance / ref.signal_variance, atol=1e-12)
-    assert np.array_equal(gp.grid_mean, gp.grid_mean)  # mean untouched by the fantasy
+    assert np.array_equal(gp.grid_mean, mean_before)  # the fantasy leaves the mean untouched
 
 
 def test_told_fantasy_reuses_rows_and_equals_block_update():

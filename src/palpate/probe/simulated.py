@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
@@ -450,6 +450,16 @@ class _LinkedDevice:
         self._thread = threading.Thread(target=self._loop, name="sim-palp", daemon=True)
         self._thread.start()
 
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def _loop(self) -> None:
         try:
             while not self._stop.is_set() and b"?" not in self._recv(0.02):
@@ -545,12 +555,6 @@ class PtyPalp(_LinkedDevice):
         except OSError:
             pass
 
-    def __enter__(self) -> PtyPalp:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 class TcpPalp(_LinkedDevice):
@@ -608,12 +612,6 @@ class TcpPalp(_LinkedDevice):
 
     close = unplug
 
-    def __enter__(self) -> TcpPalp:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def _vessel_signal() -> Signal:
