@@ -50,6 +50,16 @@ def test_beyond_beats_ils_ucb_end_to_end() -> None:
 
 
 @pytest.mark.slow
+def test_beyond_beats_ils_ucb_at_10_percent_noise_trial_by_trial() -> None:
+    """Issue 6: paired wins at 10 % noise (the interior samples pin the plateau level there)."""
+    seeds = [31, 32, 33]
+    base = _errors("ils-ucb", "disk", 0.1, seeds)
+    new = _errors("beyond", "disk", 0.1, seeds)
+    assert np.mean(new) < 0.5  # the issue's target for the disk at 10 % noise
+    assert sum(n < b for n, b in zip(new, base, strict=True)) >= 2
+
+
+@pytest.mark.slow
 def test_bias_aware_model_survives_a_100_percent_bias() -> None:
     errs = _errors("beyond-bias", "disk", 0.0, [21, 22], bias=1.0)
     assert max(errs) < 0.4

@@ -109,7 +109,8 @@ def _session_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--gamma", default=0.5, show_default=True, type=click.FloatRange(0, 1), help="UCB / ILS-UCB trade-off."),
         click.option("--alpha", default=0.5, show_default=True, type=click.FloatRange(0, 1, min_open=True, max_open=True), help="Level as a fraction between min and max of the mean."),
         click.option("--lengthscale", default=None, type=float, help="GP lengthscale, mm (default: the method's, else 2.5)."),
-        click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]), help="GP kernel."),
+        click.option("--kernel", default=None, type=click.Choice(["se", "matern12", "matern32", "matern52"]),
+                     help="GP kernel (default: the method's, else matern32)."),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -127,6 +128,7 @@ def _method_spec_kwargs(
     stop_mm2: float | None,
     budget: int | None,
     lengthscale: float | None,
+    kernel: str | None = None,
 ) -> dict[str, Any]:
     """TrialSpec fields from a method preset and the options that override it."""
     from palpate.acquisition import parse_acquisition
@@ -143,6 +145,8 @@ def _method_spec_kwargs(
     over.setdefault("algorithm", "ils-ucb")
     if lengthscale is not None:
         over["lengthscale"] = lengthscale * 1e-3
+    if kernel is not None:
+        over["kernel"] = kernel
     if level_rule is not None:
         extra["level"] = level_rule
     if known_level is not None:
@@ -182,7 +186,7 @@ def _run_and_report(
     gamma: float,
     alpha: float,
     lengthscale: float | None,
-    kernel: str,
+    kernel: str | None,
     figure: Path | None,
     as_json: bool,
     title: str,
@@ -201,10 +205,11 @@ def _run_and_report(
     console = _console()
     workspace, shape = _resolve_tumor(tumor_arg, width_mm, height_mm, units)
     over = _method_spec_kwargs(method=method, algorithm=algorithm, level_rule=level_rule, known_level=known_level,
-                               bias_aware=bias_aware, delta=delta, stop_mm2=stop_mm2, budget=budget, lengthscale=lengthscale)
+                               bias_aware=bias_aware, delta=delta, stop_mm2=stop_mm2, budget=budget, lengthscale=lengthscale,
+                               kernel=kernel)
     spec = TrialSpec(
         tumor=shape.name, noise=noise, bias=bias, seed=seed, iterations=iterations,
-        batch_size=batch_size, n_initial=n_initial, gamma=gamma, alpha=alpha, kernel=kernel, **over,
+        batch_size=batch_size, n_initial=n_initial, gamma=gamma, alpha=alpha, **over,
     )
     algorithm = spec.algorithm
     tissue = SigmoidTissue(shape, workspace, noise=noise, bias=bias)
@@ -354,7 +359,7 @@ def demo(out_dir: Path, seed: int, as_json: bool, method: str) -> None:
     with _errors():
         _run_and_report(
             tumor_arg="horseshoe", width_mm=None, height_mm=None, units="mm", method=method, algorithm=None, noise=0.01, bias=0.0,
-            seed=seed, iterations=10, batch_size=10, n_initial=5, gamma=0.5, alpha=0.5, lengthscale=None, kernel="matern32",
+            seed=seed, iterations=10, batch_size=10, n_initial=5, gamma=0.5, alpha=0.5, lengthscale=None, kernel=None,
             figure=out_dir / "demo.png", as_json=as_json, title="palpate demo",
         )
 
@@ -383,7 +388,8 @@ def simulate(tumor: str, width_mm: float | None, height_mm: float | None, units:
 @click.option("--seed", default=0, show_default=True, type=int, help="Base seed (trial seeds derive from it).")
 @click.option("--out", "out_dir", default=DEFAULT_OUT, show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Directory for table31.md and table31.csv.")
 @click.option("--lengthscale", default=2.5, show_default=True, type=float, help="GP lengthscale, mm (of methods that do not set their own).")
-@click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]))
+@click.option("--kernel", default="matern32", show_default=True, type=click.Choice(["se", "matern12", "matern32", "matern52"]),
+              help="GP kernel (of methods that do not set their own).")
 @click.option("--method", "-m", "methods", multiple=True,
               help="Methods to run side by side (repeat the option): evr, ucb, ils-ucb (the default three), "
                    "beyond, beyond-bias, beyond-known, ... (palpate.methods), or any acquisition or schedule. "

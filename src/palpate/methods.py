@@ -5,23 +5,29 @@ A method is a set of overrides of :class:`palpate.experiments.trial.TrialSpec` (
 fields), so every method runs on the same protocol, seeds and simulated tissue, and a
 table compares them trial by trial (common random numbers).
 
-=====================  =====================================================================
-name                   what it is
-=====================  =====================================================================
-``ils-ucb``            the thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2 (the baseline)
-``evr``, ``ucb``       the thesis's other two algorithms
-``beyond``             data-driven: 2 EVR batches (exploration), then ILS-UCB; the plateau
-                       level; 3.5 mm lengthscale. Needs no Ymin, Ymax or slope.
-``beyond-bias``        ``beyond`` with the bias-aware model (linear trend, detrended mean)
-``beyond-known``       ``beyond`` with the level known (a calibrated probe; 0.5 for the
-                       simulator's unit range)
-``beyond-mcp``         ``beyond`` but misclassification probability after the EVR batches
-``beyond-loo``         ablation: ``beyond`` with leave-one-out distances in every plateau fit
-                       (``level_loo=True``; measured worse at 10 % and 25 % noise)
-``beyond-loo-final``   ablation: leave-one-out distances in the final fit only
-``ils-plateau``        ablation: the thesis's ILS-UCB with only the plateau level
-``ils-bias``           ablation: the thesis's ILS-UCB with only the bias-aware model
-=====================  =====================================================================
+========================  =====================================================================
+name                      what it is
+========================  =====================================================================
+``ils-ucb``               the thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2 (the baseline)
+``evr``, ``ucb``          the thesis's other two algorithms
+``beyond``                data-driven: 2 EVR batches (exploration), then misclassification
+                          probability ``Phi(-|mu - h| / sigma)``, with 2 of each batch's 10
+                          points in the tumor's interior while the plateau level is poorly
+                          determined; the plateau level; a 3.5 mm SE kernel. Needs no Ymin,
+                          Ymax or slope.
+``beyond-bias``           ``beyond`` with the bias-aware model (linear trend, detrended mean)
+``beyond-known``          ``beyond`` with the level known (a calibrated probe; 0.5 for the
+                          simulator's unit range)
+``beyond-ils``            ``beyond`` with ILS-UCB after the EVR batches
+``beyond-m32``            ablation: session 1's ``beyond`` (Matern 3/2, no interior samples)
+``beyond-se``             ablation: ``beyond-m32`` with the SE kernel
+``beyond-m32-interior``   ablation: ``beyond-m32`` with the interior samples
+``beyond-loo``            ablation: ``beyond-m32`` with leave-one-out distances in every plateau
+                          fit (``level_loo=True``; measured worse at 10 % and 25 % noise)
+``beyond-loo-final``      ablation: leave-one-out distances in the final fit only
+``ils-plateau``           ablation: the thesis's ILS-UCB with only the plateau level
+``ils-bias``              ablation: the thesis's ILS-UCB with only the bias-aware model
+========================  =====================================================================
 
 Any acquisition name or schedule string (``"ils-ucb:3,misclassification"``) is also
 accepted as a method: the thesis's protocol with that acquisition.
@@ -69,7 +75,11 @@ class Method:
         return out
 
 
-_BEYOND: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e-3, "extra": {"level": "plateau"}}
+#: Session 1's ``beyond`` (Matern 3/2, no interior samples), kept as an ablation.
+_BEYOND_M32: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e-3, "extra": {"level": "plateau"}}
+_BEYOND_ILS: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e-3, "kernel": "se",
+                               "extra": {"level": "plateau", "interior_per_batch": 2}}
+_BEYOND: dict[str, Any] = {**_BEYOND_ILS, "algorithm": "evr:2,misclassification"}
 
 
 def _with_extra(base: dict[str, Any], **extra: Any) -> dict[str, Any]:
@@ -84,17 +94,21 @@ METHODS: Mapping[str, Method] = MappingProxyType({
         Method("evr", "thesis: expected variance reduction (pure exploration)", {"algorithm": "evr"}),
         Method("ucb", "thesis: upper confidence bound", {"algorithm": "ucb"}),
         Method("ils-ucb", "thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2", {"algorithm": "ils-ucb"}),
-        Method("beyond", "2 EVR batches then ILS-UCB, plateau level, 3.5 mm", _BEYOND),
+        Method("beyond", "2 EVR batches then misclassification probability (2 interior samples per batch while "
+               "the level is uncertain), plateau level, 3.5 mm SE", _BEYOND),
+        Method("beyond-ils", "beyond with ILS-UCB after the EVR batches", _BEYOND_ILS),
+        Method("beyond-m32", "ablation: session 1's beyond (Matern 3/2, no interior samples)", _BEYOND_M32),
+        Method("beyond-m32-interior", "ablation: beyond-m32 + interior samples (Matern 3/2)",
+               _with_extra(_BEYOND_M32, interior_per_batch=2)),
+        Method("beyond-se", "ablation: beyond-m32 with the SE kernel (no interior samples)", {**_BEYOND_M32, "kernel": "se"}),
         Method("beyond-bias", "beyond + bias-aware model (linear trend, detrended mean)",
                _with_extra(_BEYOND, bias_aware=True)),
         Method("beyond-known", "beyond with the known level (calibrated probe)",
                _with_extra(_BEYOND, level="known", known_level=SIMULATOR_LEVEL), data_driven=False),
         Method("beyond-loo", "beyond with leave-one-out distances in the plateau fit",
-               _with_extra(_BEYOND, level_loo=True)),
+               _with_extra(_BEYOND_M32, level_loo=True)),
         Method("beyond-loo-final", "beyond with leave-one-out distances in the final plateau fit only",
-               _with_extra(_BEYOND, level_loo="final")),
-        Method("beyond-mcp", "2 EVR batches then misclassification probability, plateau level, 3.5 mm",
-               {**_BEYOND, "algorithm": "evr:2,misclassification"}),
+               _with_extra(_BEYOND_M32, level_loo="final")),
         Method("ils-plateau", "ablation: thesis ILS-UCB + plateau level only", {"algorithm": "ils-ucb", "extra": {"level": "plateau"}}),
         Method("ils-bias", "ablation: thesis ILS-UCB + bias-aware model only", {"algorithm": "ils-ucb", "extra": {"bias_aware": True}}),
     )

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -137,3 +139,70 @@ def test_config_round_trips_and_rejects_unknown_keys():
     assert SessionConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ConfigError, match="max_forse"):
         SessionConfig.from_dict({**cfg.to_dict(), "max_forse": 1})
+
+
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        ({"interior_per_batch": -1}, "interior_per_batch"),
+        ({"interior_per_batch": 10}, "interior_per_batch"),
+        ({"interior_per_batch": True}, "interior_per_batch"),
+        ({"interior_above": -0.1}, "interior_above"),
+        ({"interior_above": float("nan")}, "interior_above"),
+    ],
+)
+def test_bad_interior_config(kw, msg):
+    with pytest.raises(ConfigError, match=msg):
+        SessionConfig(**kw)
+
+
+def _played(cfg_kw, noise, seed=3):
+    """A plateau-level session on the disk, played to its last batch; returns it and its tells."""
+    ws = Workspace(0.05, 0.025, nx=100, ny=50)
+    shape = thesis_disk(ws)
+    tissue = SigmoidTissue(shape, ws, noise=noise)
+    s = Session(ws, SessionConfig(seed=seed, level="plateau", algorithm="evr:2,ils-ucb", **cfg_kw))
+    rng = np.random.default_rng(seed)
+    log = []
+    while s.iteration < s.config.iterations - 1:
+        p = s.ask()
+        v = tissue.measure(p.points, rng)
+        log.append((p.points.copy(), v))
+        s.tell(p.points, v)
+    return ws, s, log
+
+
+def _replayed(ws, log, **cfg_kw):
+    """The same tells into a fresh session, whose next batch then uses ``cfg_kw``."""
+    r = Session(ws, SessionConfig(seed=3, level="plateau", algorithm="evr:2,ils-ucb"))
+    for pts, v in log:
+        r.ask()
+        r.tell(pts, v)
+    r.config = dataclasses.replace(r.config, **cfg_kw)
+    return r
+
+
+def test_interior_samples_go_deep_inside_the_estimated_tumor():
+    ws, s, log = _played({}, noise=0.1)
+    plain = s.ask().points
+    r = _replayed(ws, log, interior_per_batch=3, interior_above=None)
+    mu, h = r.mean_for_level(), r.level()
+    depth = np.maximum(mu - h, 0.0)
+    idx = lambda pts: np.array([int(np.argmin(np.sum((ws.grid - p) ** 2, axis=1))) for p in pts])  # noqa: E731
+    deep = 0.5 * depth.max()
+    new = r.ask().points
+    assert np.sum(depth[idx(new)] > deep) >= 3  # the three interior picks
+    assert np.sum(depth[idx(plain)] > deep) < 3  # ILS-UCB alone hugs the boundary
+    assert len(np.unique(new, axis=0)) == len(new) == 10
+
+
+def test_interior_samples_only_while_the_plateau_level_is_uncertain():
+    """At 1 % noise the level's standard error is far below 1 % of the contrast: no interior picks."""
+    ws, s, log = _played({}, noise=0.01)
+    fit = s.level_rule.fit_
+    assert fit is not None and fit.level_std < 0.01 * (fit.high - fit.low)
+    plain = s.ask().points
+    adaptive = _replayed(ws, log, interior_per_batch=2).ask().points
+    always = _replayed(ws, log, interior_per_batch=2, interior_above=0.0).ask().points
+    assert np.array_equal(adaptive, plain)
+    assert not np.array_equal(always, plain)

@@ -103,6 +103,15 @@ class SessionConfig:
       and the acquisition use the *detrended* mean ``mu - (H beta - beta_0)``.
     * Stopping: after any batch, stop once the expected misclassified area falls below
       ``stop_mm2`` (mm^2); never take more than ``budget`` measurements in all.
+    * ``interior_per_batch``: after the exploration (EVR) stages, the first this many
+      points of each batch sample the estimated tumor's interior (the greedy score
+      ``sigma * max(mu - h, 0)``, with the same variance-only updates) instead of the
+      acquisition, while the plateau level is poorly determined: its fit's standard
+      error above ``interior_above`` times the fitted contrast ``high - low``, or no
+      accepted fit (``interior_above=None``: always; only with ``level="plateau"``
+      otherwise). Boundary-seeking samples hug the edge, so the inner plateau is
+      extrapolated and the level drifts low at 10 % noise (measured: 0.466 against the
+      true 0.5 on the horseshoe); a few interior samples pin it (docs/beyond.md).
     * ``delta``: the confident sets' level (:mod:`palpate.confidence`).
     * ``confidence_radius``: the confident sets' band and the stopping rule's expected
       misclassified area are taken over the grid points within this many (largest)
@@ -136,6 +145,8 @@ class SessionConfig:
     confidence_radius: float | None = 2.0
     budget: int | None = None
     delta: float = 0.05
+    interior_per_batch: int = 0
+    interior_above: float | None = 0.01
 
     def __post_init__(self) -> None:
         try:
@@ -169,6 +180,12 @@ class SessionConfig:
             raise ConfigError(f"stop_mm2 must be None or a positive area in mm^2; got {self.stop_mm2!r}")
         if self.budget is not None and not (isinstance(self.budget, int) and self.budget >= self.n_initial):
             raise ConfigError(f"budget must be None or an integer >= n_initial ({self.n_initial}); got {self.budget!r}")
+        if not (isinstance(self.interior_per_batch, int) and not isinstance(self.interior_per_batch, bool)
+                and 0 <= self.interior_per_batch < self.batch_size):
+            raise ConfigError(f"interior_per_batch must be an integer in [0, batch_size = {self.batch_size}); got {self.interior_per_batch!r}")
+        if self.interior_above is not None and not (isinstance(self.interior_above, int | float)
+                                                    and math.isfinite(self.interior_above) and self.interior_above >= 0):
+            raise ConfigError(f"interior_above must be None or a fraction >= 0 of the plateau contrast; got {self.interior_above!r}")
         if not (isinstance(self.delta, int | float) and 0.0 < self.delta < 0.5):
             raise ConfigError(f"delta must be in (0, 0.5); got {self.delta!r}")
         if self.level == "known" and self.known_level is None:
@@ -449,6 +466,17 @@ class Session:
             if self.config.bias_aware:
                 mfl, scale, a = self.mean_for_level(), self.gp.scale, acq
                 score_fn = lambda _mu, sigma: a(mfl, sigma, level=h, scale=scale)  # noqa: E731
+            k_in = self._interior_count(lvl, acq)
+            if k_in:
+                mfl, scale, a = self.mean_for_level(), self.gp.scale, acq
+                depth = np.maximum(mfl - h, 0.0)
+                calls = [0]
+
+                def score_fn(_mu: F64, sigma: F64) -> F64:
+                    calls[0] += 1
+                    if calls[0] <= k_in:
+                        return sigma * depth
+                    return a(mfl, sigma, level=h, scale=scale)
             batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
             kind = "adaptive" if self.iteration > 0 else "initial"
         tour: Tour = plan_tour(batch.points, start=s)
@@ -461,6 +489,22 @@ class Session:
         if isinstance(self.acquisition, Schedule):
             return self.acquisition.at(max(self.iteration, 1))
         return self.acquisition
+
+    def _interior_count(self, lvl: float | None, acq: Acquisition) -> int:
+        k = self.config.interior_per_batch
+        if not k or lvl is None or acq.name == "evr":
+            return 0
+        tau = self.config.interior_above
+        if tau is None:
+            return k
+        from palpate.levels import PlateauLevel
+
+        if not isinstance(self.level_rule, PlateauLevel):
+            return 0
+        fit = self.level_rule.fit_
+        if fit is None:
+            return k
+        return k if fit.level_std > tau * (fit.high - fit.low) else 0
 
     def _level_or_none(self) -> float | None:
         try:
