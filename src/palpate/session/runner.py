@@ -98,6 +98,11 @@ class RunSpec:
                 raise ConfigError(f"RunSpec.{name} must be an integer >= 2; got {v!r}")
         if not isinstance(self.session, SessionConfig):
             raise ConfigError(f"RunSpec.session must be a SessionConfig; got {type(self.session).__name__}")
+        n_grid = self.nx * self.ny
+        for name in ("batch_size", "n_initial"):
+            v = getattr(self.session, name)
+            if v > n_grid:
+                raise ConfigError(f"{name} {v} is larger than the {n_grid} grid candidates ({self.nx} x {self.ny})")
         lim = self.safety_limits()
         if self.depth > lim.max_indentation:
             raise ConfigError(f"depth {self.depth * 1e3:.2f} mm exceeds max_indentation {lim.max_indentation * 1e3:.2f} mm")
