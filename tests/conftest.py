@@ -9,7 +9,23 @@ import pytest
 
 from palpate.geometry import Workspace, thesis_disk, thesis_horseshoe, thesis_workspace
 
+# The reliability summary (RELIABILITY.md c): the ``reliability`` fixture, the ``hazard``
+# marker and reliability-summary.json.
+pytest_plugins = ["tests.reliability.plugin"]
+
 REPO = Path(__file__).resolve().parents[1]
+
+#: kill -9 trials of tests/session/test_crash.py (RELIABILITY L1 asks for >= 200).
+KILL9_TRIALS = 200
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--kill9-trials",
+        type=int,
+        default=int(os.environ.get("PALPATE_KILL9_TRIALS", KILL9_TRIALS)),
+        help=f"kill -9 trials of the crash test (default $PALPATE_KILL9_TRIALS or {KILL9_TRIALS})",
+    )
 
 
 def shared_data_dir() -> Path:

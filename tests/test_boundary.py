@@ -49,6 +49,7 @@ def test_empty_estimate_costs_the_whole_tumor(workspace, disk):
     assert m.hausdorff_mm == float("inf")
 
 
+@pytest.mark.hazard("G2")
 def test_implicit_level_and_its_failures():
     assert implicit_level(np.array([1.0, 3.0, 2.0]), 0.5) == 2.0
     assert implicit_level(np.array([1.0, 3.0]), 0.7) == pytest.approx(2.4)

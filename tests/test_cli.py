@@ -51,6 +51,7 @@ def test_simulate_with_the_real_phantom_mask(runner, recordings):
         (["simulate", "--algorithm", "ei"], "algorithm"),
     ],
 )
+@pytest.mark.hazard("C1")
 def test_bad_arguments_fail_clearly(runner, args, msg):
     r = runner.invoke(main, args)
     assert r.exit_code == 2
@@ -64,6 +65,7 @@ def test_wkt_without_workspace_says_what_to_give(runner, tmp_path):
     assert r.exit_code == 2 and "--width and --height" in r.output
 
 
+@pytest.mark.hazard("C1")
 def test_tumor_outside_the_workspace_fails_clearly(runner, tmp_path):
     wkt = tmp_path / "t.wkt"
     wkt.write_text("POLYGON ((45 8, 60 8, 60 16, 45 16, 45 8))")

@@ -43,6 +43,7 @@ def test_batch_is_distinct_and_follows_the_greedy_rule():
     assert b.indices[-1] == int(np.argmax(s))
 
 
+@pytest.mark.hazard("G5")
 def test_batch_larger_than_the_candidates_is_refused():
     ws = Workspace(0.01, 0.01, nx=3, ny=3)
     gp = _gp(ws)
@@ -52,6 +53,7 @@ def test_batch_larger_than_the_candidates_is_refused():
         select_batch(gp, ILSUCB(), 0.5, 0)
 
 
+@pytest.mark.hazard("G5")
 def test_never_argmax_over_nan():
     """G5: np.argmax([1, nan, 3]) is 1; safe_argmax picks 2 and refuses all-NaN."""
     assert safe_argmax(np.array([1.0, np.nan, 3.0])) == 2

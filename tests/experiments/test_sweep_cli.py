@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from palpate.experiments.sweep_cli import sweep
@@ -23,6 +24,7 @@ def test_sweep_command_runs_a_grid_and_resumes(tmp_path: Path) -> None:
     assert len(res.read_text().splitlines()) == 4
 
 
+@pytest.mark.hazard("C1")
 def test_bad_config_is_a_one_line_error(tmp_path: Path) -> None:
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[grid]\nnoise = 0.1\n")

@@ -133,6 +133,7 @@ def test_stale_fantasy_refuses() -> None:
         f.add(WS.grid[0])
 
 
+@pytest.mark.hazard("G3")
 def test_bad_input_changes_nothing() -> None:
     lo = LocalGP(HYPER, grid=WS.grid, bounds=WS.bounds)
     X, y = _data(20)
@@ -151,6 +152,7 @@ def test_bad_input_changes_nothing() -> None:
     np.testing.assert_array_equal(lo.grid_mean, before)
 
 
+@pytest.mark.hazard("G6")
 def test_memory_budget_refuses_before_allocating() -> None:
     X, y = _data(400)
     lo = LocalGP(HYPER, grid=WS.grid, bounds=WS.bounds, options=ONE_TILE, memory_budget=400 * 400 * 8)
@@ -166,6 +168,7 @@ def test_memory_budget_refuses_before_allocating() -> None:
         _ = tight.grid_variance
 
 
+@pytest.mark.hazard("G1")
 def test_near_duplicates_and_raster_clusters_stay_finite() -> None:
     """G1: 1 sample/0.1 mm with 20 % exact duplicates and conflicting values."""
     rng = np.random.default_rng(7)
@@ -179,6 +182,7 @@ def test_near_duplicates_and_raster_clusters_stay_finite() -> None:
     assert np.all(np.isfinite(v)) and np.all(v >= 0)
 
 
+@pytest.mark.hazard("G6")
 def test_deterministic_replay() -> None:
     X, y = _data(300, seed=9)
     a = LocalGP(HYPER, grid=WS.grid, bounds=WS.bounds)

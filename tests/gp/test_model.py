@@ -64,6 +64,7 @@ def test_interpolates_training_points_with_small_noise():
     assert gp.grid_std.max() < 1e-3
 
 
+@pytest.mark.hazard("G1")
 def test_variance_never_negative_and_shrinks_where_sampled():
     X, y, grid = _data()
     gp = GaussianProcess(GPHyperparameters(), grid=grid)
@@ -113,6 +114,7 @@ def test_stale_fantasy_is_refused():
         f.add(X[7])
 
 
+@pytest.mark.hazard("G1")
 def test_duplicates_and_near_duplicates_are_safe():
     """G1: duplicate inputs with different y fit through the noise floor or jitter."""
     rng = np.random.default_rng(2)
@@ -130,6 +132,7 @@ def test_duplicates_and_near_duplicates_are_safe():
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.hazard("G3")
 def test_non_finite_data_is_rejected_and_nothing_changes(bad):
     """G3, Inf included."""
     X, y, grid = _data()
@@ -146,6 +149,7 @@ def test_non_finite_data_is_rejected_and_nothing_changes(bad):
     assert gp.n == 10 and np.array_equal(gp.grid_mean, mean_before)
 
 
+@pytest.mark.hazard("G6")
 def test_memory_budget_is_refused_before_allocating():
     """G6: an (N x n) matrix over the budget raises before it is allocated."""
     grid = np.random.default_rng(0).uniform(0, 0.01, (10000, 2))
@@ -157,6 +161,7 @@ def test_memory_budget_is_refused_before_allocating():
     assert gp.n == 40
 
 
+@pytest.mark.hazard("G4")
 def test_extreme_lengthscales_stay_finite():
     """G4: lengthscale towards infinity (rank-1 K) and towards zero."""
     X, y, grid = _data()
@@ -165,6 +170,7 @@ def test_extreme_lengthscales_stay_finite():
         assert np.all(np.isfinite(gp.grid_mean)) and gp.grid_variance.min() >= 0
 
 
+@pytest.mark.hazard("G4")
 def test_fitting_raises_the_marginal_likelihood():
     X, y, grid = _data(60)
     gp = GaussianProcess(GPHyperparameters(lengthscale=1e-2, signal_std=0.2, noise_std=0.3), grid=grid, mean="constant").add(X, y)

@@ -29,6 +29,7 @@ from palpate.robot import PalpationController, SafetyLimits, Sample  # noqa: E40
 from palpate.session.runner import sample_to_row  # noqa: E402
 from palpate.session.store import SessionStore  # noqa: E402
 from tests.link import protocol_emptyread  # noqa: E402
+from tests.reliability.measure import record_safe_stop  # noqa: E402
 from tests.robot.world import H, W, World, make_world  # noqa: E402
 
 if "tests.link" not in serial.protocol_handler_packages:
@@ -39,6 +40,8 @@ SPEED = 5e-3  # m/s
 SPACING = 0.25e-3  # one sample per 0.25 mm: 5 servo steps per sample
 TRIGGER = 6  # inject the fault after this many committed samples
 PROBE_SILENCE = 0.1  # s
+
+pytestmark = pytest.mark.hazard("P4")
 
 
 @pytest.fixture(scope="module")
@@ -112,13 +115,14 @@ def _assert_safe_stop(
     assert len(w.robot.commands) == n
 
 
-def test_silent_stream_with_the_port_open_stops_safely_and_resumes_only_explicitly(tmp_path: Path, calibration: Calibration) -> None:
+def test_silent_stream_with_the_port_open_stops_safely_and_resumes_only_explicitly(tmp_path: Path, calibration: Calibration, reliability) -> None:  # type: ignore[no-untyped-def]
     with PtyPalp(_device(), samples=None) as pty:
 
         def silence() -> None:
             pty.samples = 0  # the firmware stops sending; the port stays open
 
         w, ctrl, sensor, store, sid, committed, t_inject = _run_until_fault(tmp_path, pty.port, calibration, silence)
+        record_safe_stop(reliability, "silence", w.robot, ctrl, t_inject=t_inject, deadline=PROBE_SILENCE)
         _assert_safe_stop(w, ctrl, sensor, store, sid, committed, t_inject, tmp_path)
         # The probe comes back: still no motion until an operator resumes.
         pty.samples = None
@@ -139,27 +143,29 @@ def test_silent_stream_with_the_port_open_stops_safely_and_resumes_only_explicit
         assert w.robot.motion_commands_after(t_fault + 1e-12)
 
 
-def test_transport_returning_empty_reads_forever_stops_safely(tmp_path: Path, calibration: Calibration) -> None:
+def test_transport_returning_empty_reads_forever_stops_safely(tmp_path: Path, calibration: Calibration, reliability) -> None:  # type: ignore[no-untyped-def]
     protocol_emptyread.EMPTY.clear()
     try:
         with PtyPalp(_device(), samples=None) as pty:
             w, ctrl, sensor, store, sid, committed, t_inject = _run_until_fault(
                 tmp_path, "emptyread://" + pty.port, calibration, protocol_emptyread.EMPTY.set
             )
+            record_safe_stop(reliability, "empty reads", w.robot, ctrl, t_inject=t_inject, deadline=PROBE_SILENCE)
             assert "silent" in ctrl.fault_reason or "timeout" in ctrl.fault_reason.lower()
             _assert_safe_stop(w, ctrl, sensor, store, sid, committed, t_inject, tmp_path)
     finally:
         protocol_emptyread.EMPTY.clear()
 
 
-def test_port_vanishing_mid_sweep_stops_safely(tmp_path: Path, calibration: Calibration) -> None:
+def test_port_vanishing_mid_sweep_stops_safely(tmp_path: Path, calibration: Calibration, reliability) -> None:  # type: ignore[no-untyped-def]
     with PtyPalp(_device(), samples=None) as pty:
         w, ctrl, sensor, store, sid, committed, t_inject = _run_until_fault(tmp_path, pty.port, calibration, pty.unplug)
+        record_safe_stop(reliability, "disconnect", w.robot, ctrl, t_inject=t_inject, deadline=PROBE_SILENCE)
         assert "disconnected" in ctrl.fault_reason
         _assert_safe_stop(w, ctrl, sensor, store, sid, committed, t_inject, tmp_path)
 
 
-def test_sim_probe_disconnect_through_the_controller() -> None:
+def test_sim_probe_disconnect_through_the_controller(reliability) -> None:  # type: ignore[no-untyped-def]
     """The in-process sim:// backend, no pty: an injected disconnect after 400 samples."""
     w = make_world()
     with SimulatedProbe(_device(), realtime=False, block=3, fail_after=("disconnect", 400)) as probe:
@@ -170,6 +176,7 @@ def test_sim_probe_disconnect_through_the_controller() -> None:
         got: list[Sample] = []
         with pytest.raises(ProbeLost, match="probe_lost: ProbeError: simulated probe disconnected"):
             ctrl.slide(pts, depth=DEPTH, speed=SPEED, sink=got.append)
+    record_safe_stop(reliability, "disconnect", w.robot, ctrl)
     assert ctrl.fault_time is not None
     assert w.robot.motion_commands_after(ctrl.fault_time + 1e-12) == []
     assert 0 < len(got) < len(pts)

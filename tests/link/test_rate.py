@@ -12,6 +12,8 @@ from palpate.probe.flags import EXCLUDED, SampleFlag
 from palpate.probe.rate import RateMonitor
 from palpate.probe.simulated import PalpModel, SimulatedPalp, SimulatedProbe
 
+pytestmark = pytest.mark.hazard("P3")
+
 
 def _stream(device: SimulatedPalp, seconds: float, block: int = 30) -> tuple[SimulatedProbe, np.ndarray, np.ndarray]:
     """Read ``seconds`` of device time through the sim:// backend, not paced in real time."""
@@ -36,9 +38,12 @@ def test_300_hz_raises_no_alarm() -> None:
     assert not np.any(flags & SampleFlag.RATE_ALARM)
 
 
-def test_300_hz_with_one_frame_in_50_dropped_raises_no_alarm() -> None:
+def test_300_hz_with_one_frame_in_50_dropped_raises_no_alarm(reliability) -> None:  # type: ignore[no-untyped-def]
     probe, _, _ = _stream(SimulatedPalp(rng=2, dropout=0.02), 3.0)
     s = probe.stats.rate
+    sent = probe.device.sent_seq  # no wrap in 3 s: seq = sample index
+    injected = sent[-1] - sent[0] + 1 - len(sent)  # drops between the first and last frame sent
+    reliability.record("stream_integrity", "gaps_detected", probe.stats.missing, of=injected, seed=2)
     assert s is not None and s.alarms == 0
     assert probe.stats.missing > 0
 
@@ -62,7 +67,7 @@ def test_a_firmware_at_the_wrong_rate_alarms_after_one_window(rate: float, state
 
 
 @pytest.mark.parametrize("rate", [200.0, 400.0])
-def test_alarm_latency_after_a_rate_step_is_within_the_documented_bound(rate: float) -> None:
+def test_alarm_latency_after_a_rate_step_is_within_the_documented_bound(rate: float, reliability) -> None:  # type: ignore[no-untyped-def]
     """The firmware runs at 300 Hz for 600 samples (2 s), then at ``rate``."""
     k = 600
     probe, t, flags = _stream(SimulatedPalp(rng=4, rate_steps={k: rate}), 4.0)
@@ -72,6 +77,7 @@ def test_alarm_latency_after_a_rate_step_is_within_the_documented_bound(rate: fl
     latency = s.first_alarm_s - t_change  # type: ignore[operator]
     m = probe.rate_monitor
     bound = m.tolerance * m.nominal_hz / abs(rate - m.nominal_hz) * m.window_s
+    reliability.record("stream_integrity", "rate_alarm_latency", latency, limit=bound + 2.0 / rate, cls=f"{rate:.0f} Hz", seed=4)
     assert 0 < latency <= bound + 2.0 / rate, f"alarm latency {latency * 1e3:.1f} ms (bound {bound * 1e3:.1f} ms)"
     assert not ((flags & SampleFlag.RATE_ALARM) != 0)[t < t_change].any()
 

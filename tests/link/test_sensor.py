@@ -44,6 +44,7 @@ def test_force_value_and_tare() -> None:
     assert r.value == pytest.approx(0.08e3 * 1e-3, rel=0.02)  # k = 0.08 N/mm
 
 
+@pytest.mark.hazard("P7", "R2")
 def test_hard_stop_is_a_probe_fault() -> None:
     _, s = _sensor(SimulatedPalp(_const(12.5e-3), rng=3))
     with pytest.raises(ProbeError, match="probe_fault: .*SATURATED"):
@@ -51,6 +52,7 @@ def test_hard_stop_is_a_probe_fault() -> None:
             s.read()
 
 
+@pytest.mark.hazard("P7")
 def test_too_many_invalid_samples_is_a_probe_fault() -> None:
     # One frame in three carries the NSE5310 red-range status (out of field).
     probe, s = _sensor(SimulatedPalp(_const(1e-3), rng=4), invalid_window=30, max_invalid_fraction=0.2)
@@ -66,6 +68,7 @@ def test_too_many_invalid_samples_is_a_probe_fault() -> None:
             s.read()
 
 
+@pytest.mark.hazard("P3")
 def test_rate_alarm_is_a_probe_fault_unless_disabled() -> None:
     _, s = _sensor(SimulatedPalp(model=PalpModel(rate_hz=200), rng=5))
     with pytest.raises(ProbeError, match="probe_fault: probe sample rate 200.0 Hz"):
@@ -77,6 +80,7 @@ def test_rate_alarm_is_a_probe_fault_unless_disabled() -> None:
     assert s2.stats.rate is not None and s2.stats.rate.alarm
 
 
+@pytest.mark.hazard("P4")
 def test_silence_is_a_timeout() -> None:
     probe = SimulatedProbe(SimulatedPalp(rng=6), realtime=False, block=10, fail_after=("silent", 20), silence_timeout_s=0.05)
     probe.open()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -18,6 +19,7 @@ def test_matches_convolution_on_clean_data() -> None:
     np.testing.assert_allclose(y[:49], np.cumsum(x[:49]) / np.arange(1, 50), atol=1e-9)
 
 
+@pytest.mark.hazard("P5")
 def test_one_nan_does_not_poison_fifty_outputs() -> None:
     x = np.arange(200, dtype=float)
     x[100] = np.nan
@@ -29,6 +31,7 @@ def test_one_nan_does_not_poison_fifty_outputs() -> None:
     assert np.all(flags[:49] == SampleFlag.FILTER_WARMUP) and not flags[49:].any()
 
 
+@pytest.mark.hazard("P5")
 @given(
     st.lists(st.floats(-1e4, 1e4) | st.just(float("nan")), min_size=1, max_size=300),
     st.lists(st.integers(1, 70), min_size=1, max_size=8),

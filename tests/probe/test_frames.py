@@ -16,6 +16,13 @@ from palpate.probe.frames import (
     out_of_field,
 )
 
+#: The parser's rejection reasons as the malformed-input classes of the summary.
+REASON_CLASS = {
+    "empty": "empty line", "garbage": "random bytes", "no_checksum": "no checksum", "bad_checksum": "bad checksum",
+    "not_ascii": "invalid UTF-8", "field_count": "field count", "bad_field": "bad field",
+    "count_out_of_range": "count out of range", "overlong": "overlong",
+}  # fmt: skip
+
 
 def _parser() -> FrameParser:
     p = FrameParser()
@@ -52,18 +59,24 @@ def test_format_and_parse_round_trip() -> None:
         (b"$" + b"1" * 300 + b"\n", "overlong"),
     ],
 )
-def test_corpus_of_malformed_lines(line: bytes, reason: str) -> None:
+@pytest.mark.hazard("P1", "P5")
+def test_corpus_of_malformed_lines(line: bytes, reason: str, reliability) -> None:  # type: ignore[no-untyped-def]
     p = _parser()
-    assert p.feed(line) == []
+    out = p.feed(line)
+    reliability.count("probe_parser", "malformed_tried", cls=REASON_CLASS[reason])
+    reliability.record("probe_parser", "malformed_accepted", len(out), of=1)
+    assert out == []
     assert p.stats.rejected_frames.get(reason, 0) >= 1, p.stats.rejected_frames
 
 
+@pytest.mark.hazard("P5")
 def test_boundary_counts_accepted() -> None:
     p = _parser()
     frames = p.feed(format_sample(0, 0, 0) + format_sample(1, 1, 4095))
     assert [f.raw_count for f in frames] == [0, 4095]
 
 
+@pytest.mark.hazard("P2")
 def test_samples_before_the_banner_are_dropped() -> None:
     p = FrameParser()
     assert p.feed(b"\x00\xffboot" + format_sample(0, 0, 100) + b"$12,3") == []
@@ -71,11 +84,13 @@ def test_samples_before_the_banner_are_dropped() -> None:
     assert len(p.feed(b"\n" + format_banner() + format_sample(1, 10, 100))) == 1
 
 
+@pytest.mark.hazard("P2")
 def test_foreign_protocol_version_is_refused() -> None:
     with pytest.raises(ProbeError, match="protocol 2"):
         FrameParser().feed(format_banner("2.0.0", proto=2))
 
 
+@pytest.mark.hazard("P3")
 def test_gaps_duplicates_reorder_and_wraps() -> None:
     p = _parser()
     seqs = [65533, 65534, 65535, 0, 2, 2, 1, 3, 7]
@@ -93,6 +108,7 @@ def test_timestamp_wrap_is_unwrapped() -> None:
     assert frames[1].t_us - frames[0].t_us == 300
 
 
+@pytest.mark.hazard("P1")
 def test_crlf_cr_only_and_split_delimiters() -> None:
     a, b, c = (format_sample(i, i, 10 + i)[:-1] for i in range(3))
     p = _parser()
@@ -104,6 +120,7 @@ def test_crlf_cr_only_and_split_delimiters() -> None:
     assert p.stats.rejected == 0
 
 
+@pytest.mark.hazard("P7")
 def test_out_of_field_status() -> None:
     assert out_of_field(0x04) and out_of_field(0x18) and not out_of_field(0x09)
 
@@ -111,10 +128,11 @@ def test_out_of_field_status() -> None:
 frame_seqs = st.lists(st.binary(max_size=120), min_size=1, max_size=30)
 
 
+@pytest.mark.hazard("P1")
 @given(frame_seqs, st.data())
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_garbage_never_costs_a_valid_frame_and_never_raises(
-    junk: list[bytes], data: st.DataObject
+    reliability, junk: list[bytes], data: st.DataObject  # type: ignore[no-untyped-def]
 ) -> None:
     # Valid frames interleaved with arbitrary bytes, each frame preceded by a newline or
     # glued to the garbage; the stream fed in arbitrary chunks.
@@ -134,6 +152,11 @@ def test_garbage_never_costs_a_valid_frame_and_never_raises(
         got += p.feed(bytes(stream[pos : pos + c]))
         pos += c
     got += p.feed(bytes(stream[pos:]))
+    want = {(i, (i * 977) % 4096) for i in sent}
+    found = [(f.seq, f.raw_count) in want for f in got]
+    reliability.count("probe_parser", "malformed_tried", sum(1 for j in junk if j), cls="random bytes")
+    reliability.record("probe_parser", "malformed_accepted", found.count(False), of=sum(1 for j in junk if j))
+    reliability.record("probe_parser", "valid_parsed", len({(f.seq, f.raw_count) for f in got} & want), of=len(sent))
     # Every valid frame is parsed exactly once; garbage is never accepted as a frame
     # (a garbage '$...*CK' line would have to carry a matching checksum and a seq that
     # fits; the frames carry consecutive seqs, so anything else shows up here).
@@ -142,12 +165,14 @@ def test_garbage_never_costs_a_valid_frame_and_never_raises(
     assert len(p._buf) <= p.max_line_length
 
 
-def test_ten_thousand_garbage_bytes_lose_no_following_line() -> None:
+@pytest.mark.hazard("P1")
+def test_ten_thousand_garbage_bytes_lose_no_following_line(reliability) -> None:  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(0)
     p = _parser()
     before = b"".join(format_sample(i, i, 100) for i in range(10))
     junk = rng.integers(0, 256, 10_000, dtype=np.uint8).tobytes()
     after = b"".join(format_sample(i, i, 200) for i in range(10, 40))
     got = p.feed(before + junk + after)
+    reliability.record("probe_parser", "valid_parsed", len({f.seq for f in got} & set(range(40))), of=40, seed=0)
     assert [f.seq for f in got] == list(range(40))
     assert p.stats.rejected > 0

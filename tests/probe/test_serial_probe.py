@@ -63,6 +63,7 @@ def test_pty_end_to_end_recovers_the_deflection(calibration: Calibration) -> Non
     assert np.sqrt(np.mean(err**2)) < NOISE_SIGMA_M / np.sqrt(50) * 1.5 + 2e-6
 
 
+@pytest.mark.hazard("P1")
 def test_garbage_mid_stream_loses_no_valid_line(calibration: Calibration) -> None:
     dev = SimulatedPalp(rng=3, garbage_at={500: 10_000})
     with PtyPalp(dev, samples=1500, rate_hz=FAST) as pty:
@@ -73,6 +74,7 @@ def test_garbage_mid_stream_loses_no_valid_line(calibration: Calibration) -> Non
     assert stats.rejected > 0 and stats.frames == 1500
 
 
+@pytest.mark.hazard("P3")
 def test_dropouts_are_counted_as_gaps(calibration: Calibration) -> None:
     dev = SimulatedPalp(rng=5, dropout=0.02)
     with PtyPalp(dev, samples=3000, rate_hz=FAST) as pty:
@@ -92,6 +94,7 @@ def test_dropouts_are_counted_as_gaps(calibration: Calibration) -> None:
     assert stats.missing == sum(gaps) == injected > 0
 
 
+@pytest.mark.hazard("P4")
 def test_unplugging_the_pty_raises_within_one_second(calibration: Calibration) -> None:
     pty = PtyPalp(SimulatedPalp(rng=1), rate_hz=300.0)
     pty.start()
@@ -108,6 +111,7 @@ def test_unplugging_the_pty_raises_within_one_second(calibration: Calibration) -
         pty.close()
 
 
+@pytest.mark.hazard("P4")
 def test_silent_device_raises_probe_timeout(calibration: Calibration) -> None:
     with PtyPalp(SimulatedPalp(rng=2), samples=100, rate_hz=FAST) as pty:
         with SerialProbe(pty.port, calibration=calibration, silence_timeout_s=0.2) as probe:
@@ -118,6 +122,7 @@ def test_silent_device_raises_probe_timeout(calibration: Calibration) -> None:
             assert time.monotonic() - t0 < 0.6
 
 
+@pytest.mark.hazard("P2")
 def test_no_banner_is_a_clear_handshake_error() -> None:
     import os
     import termios
@@ -135,6 +140,7 @@ def test_no_banner_is_a_clear_handshake_error() -> None:
         os.close(slave)
 
 
+@pytest.mark.hazard("P2")
 def test_boot_noise_before_the_banner_is_ignored(calibration: Calibration) -> None:
     dev = SimulatedPalp(rng=4, boot_noise=b"\xff\x00avrdude$12,34,5\r\n$77,1")
     with PtyPalp(dev, samples=200, rate_hz=FAST) as pty:
@@ -151,6 +157,7 @@ def test_socket_url(calibration: Calibration) -> None:
         assert seq == list(range(600))
 
 
+@pytest.mark.hazard("P4")
 def test_closed_socket_raises(calibration: Calibration) -> None:
     dev = TcpPalp(SimulatedPalp(rng=7), rate_hz=300.0)
     dev.start()

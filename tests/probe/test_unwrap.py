@@ -24,6 +24,7 @@ def _true_path(start: int, steps: list[int], runs: list[int]) -> np.ndarray:
     return start + np.cumsum(np.array([0] + steps + runs, dtype=np.int64))
 
 
+@pytest.mark.hazard("P6")
 @given(paths)
 @settings(max_examples=200, deadline=None)
 def test_unwrap_is_exact_across_any_number_of_crossings(
@@ -60,6 +61,7 @@ def test_unwrap_chunked_equals_one_shot(
     np.testing.assert_array_equal(np.concatenate(pflags), wflags)
 
 
+@pytest.mark.hazard("P6")
 @given(st.integers(0, 95), st.integers(0, 95))
 def test_jumps_right_at_the_threshold(lo: int, hi_off: int) -> None:
     # +4000 and -4000 exactly: no wrap.
@@ -74,6 +76,7 @@ def test_jumps_right_at_the_threshold(lo: int, hi_off: int) -> None:
         np.testing.assert_array_equal(unwrap_counts([c, lo], max_jump=None), [c, lo + 4096])
 
 
+@pytest.mark.hazard("P6")
 def test_repeated_wraps_both_ways() -> None:
     raw = [4090, 5, 4090, 5, 10, 4095, 0, 4095]
     np.testing.assert_array_equal(
@@ -81,6 +84,7 @@ def test_repeated_wraps_both_ways() -> None:
     )
 
 
+@pytest.mark.hazard("P5")
 @pytest.mark.parametrize("bad", [-1, 4096, 65535, 3.5, np.nan, np.inf, -np.inf])
 def test_invalid_counts_rejected_before_unwrap(bad: float) -> None:
     raw = np.array([4090.0, bad, 5.0, 10.0])
@@ -91,11 +95,13 @@ def test_invalid_counts_rejected_before_unwrap(bad: float) -> None:
     assert uw.pole_pair == 1
 
 
+@pytest.mark.hazard("P5")
 def test_boundary_counts_are_valid() -> None:
     ints, ok = valid_counts([0, 4095, 0.0, 4095.0])
     assert ok.all() and list(ints) == [0, 4095, 0, 4095]
 
 
+@pytest.mark.hazard("P6")
 def test_implausible_jump_is_flagged_and_counter_unchanged() -> None:
     raw = [2000, 2010, 3100, 2020, 2030]  # a 1090-count spike: ~0.53 mm in 3.3 ms
     u, flags = Unwrapper(max_jump=1000).process(raw)
@@ -107,6 +113,7 @@ def test_implausible_jump_is_flagged_and_counter_unchanged() -> None:
     np.testing.assert_array_equal(u[[0, 1, 3]], [50, 60, 70])
 
 
+@pytest.mark.hazard("P6")
 def test_too_many_implausible_samples_lose_the_unwrap() -> None:
     uw = Unwrapper(max_jump=1000, max_consecutive_rejects=5)
     _, flags = uw.process([100] + [2000] * 10)
@@ -126,6 +133,7 @@ def test_unwrapper_validates_options() -> None:
         Unwrapper(threshold=4096)
 
 
+@pytest.mark.hazard("P7")
 def test_stuck_detector_across_chunks() -> None:
     det = StuckDetector(run=300)
     a = det.process(np.full(200, 1234))
@@ -157,6 +165,7 @@ def test_noisy_tip_dithering_at_a_pole_pair_edge_is_tracked() -> None:
     assert np.any(bare != true)  # ...which the bare thesis rule is not
 
 
+@pytest.mark.hazard("P6")
 def test_exactly_4000_with_the_plausibility_bound_is_excluded_not_wrapped() -> None:
     u, flags = Unwrapper().process([50, 4050, 60])
     assert flags[1] & SampleFlag.IMPLAUSIBLE_JUMP and list(u[[0, 2]]) == [50, 60]

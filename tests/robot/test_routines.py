@@ -41,6 +41,7 @@ def test_adaptive_palpation_tells_every_along_path_sample_and_finds_the_tumor() 
     assert sess.metrics(w.shape).error_percent < 5.0
 
 
+@pytest.mark.hazard("R7", "L1")
 def test_a_fault_in_a_stored_run_marks_it_interrupted_and_keeps_the_samples(tmp_path: Path) -> None:
     from dataclasses import replace
 

@@ -10,6 +10,7 @@ import pytest
 from palpate.errors import ConfigError, RobotError, RobotTimeout, SafetyError
 from palpate.robot import Faults, SafetyLimits
 from palpate.robot.routines import raster_points
+from tests.reliability.measure import fault_class, record_safe_stop
 from tests.robot.world import H, W, make_world
 
 
@@ -40,15 +41,18 @@ def assert_no_motion_after_fault(world) -> None:  # type: ignore[no-untyped-def]
         ((10.0, 10.0), "metres"),  # a plan in millimetres (R4)
     ],
 )
-def test_targets_outside_the_workspace_are_refused_before_any_command(target: tuple[float, float], limit: str) -> None:
+@pytest.mark.hazard("R1", "R4")
+def test_targets_outside_the_workspace_are_refused_before_any_command(target: tuple[float, float], limit: str, reliability) -> None:  # type: ignore[no-untyped-def]
     w = make_world()
     before = n_motion(w)
     with pytest.raises(SafetyError, match=limit):
         w.controller.transit(target, 2e-3)
+    reliability.record("boundary_values", "refused_executed", int(n_motion(w) > before), of=1)
     assert n_motion(w) == before  # only the safe-stop hold() was sent
     assert_no_motion_after_fault(w)
 
 
+@pytest.mark.hazard("R1")
 def test_boundary_targets_are_accepted() -> None:
     w = make_world()
     _, _, x1, y1 = w.workspace.bounds
@@ -58,6 +62,7 @@ def test_boundary_targets_are_accepted() -> None:
     assert w.controller.state == "ready"
 
 
+@pytest.mark.hazard("R2")
 def test_indentation_beyond_max_is_refused_at_limit_plus_epsilon() -> None:
     lim = SafetyLimits.thesis(max_indentation=6e-3)
     w = make_world(limits=lim)
@@ -69,6 +74,7 @@ def test_indentation_beyond_max_is_refused_at_limit_plus_epsilon() -> None:
 
 
 @pytest.mark.parametrize("speed", [0.0, -1e-3, math.nan, 21e-3 + 1e-9, 1.0])
+@pytest.mark.hazard("R3")
 def test_bad_speeds_are_refused(speed: float) -> None:
     w = make_world()
     w.controller.transit((1e-3, 1e-3), 2e-3)
@@ -79,6 +85,7 @@ def test_bad_speeds_are_refused(speed: float) -> None:
     assert_no_motion_after_fault(w)
 
 
+@pytest.mark.hazard("C2")
 def test_limit_ceilings_and_no_implicit_defaults() -> None:
     with pytest.raises(ConfigError, match="hard stop"):
         SafetyLimits.thesis(max_indentation=12e-3)
@@ -109,7 +116,8 @@ def _run_raster(w, samples: list) -> None:  # type: ignore[no-untyped-def]
     ],
     ids=["fault-mid-sweep", "stale", "invalid", "rejected", "lag", "stuck"],
 )
-def test_faults_mid_sweep_stop_everything_and_keep_the_samples(faults: Faults, error: type, match: str) -> None:
+@pytest.mark.hazard("R5", "R6", "R7", "R8")
+def test_faults_mid_sweep_stop_everything_and_keep_the_samples(faults: Faults, error: type, match: str, reliability) -> None:  # type: ignore[no-untyped-def]
     w = make_world()
     w.robot.faults = Faults()
     samples: list = []
@@ -125,6 +133,7 @@ def test_faults_mid_sweep_stop_everything_and_keep_the_samples(faults: Faults, e
     w.robot.faults = replace(f, **shift, **counts, lag_after=t0 if f.tracking_lag else None)
     with pytest.raises(error, match=match):
         w.controller.slide(pts, depth=3e-3, speed=5e-3, sink=samples.append)
+    record_safe_stop(reliability, fault_class(f), w.robot, w.controller, **_injected(w, f, t0))
     assert_no_motion_after_fault(w)
     assert w.controller.fault_reason
     # The samples passed to the sink before the fault are all there, in order.
@@ -132,8 +141,24 @@ def test_faults_mid_sweep_stop_everything_and_keep_the_samples(faults: Faults, e
     assert all(s.t <= w.controller.fault_time for s in samples)
 
 
+def _injected(w, f: Faults, t0: float) -> dict[str, float]:  # type: ignore[no-untyped-def]
+    """When a fault with a fixed detection deadline began, and that deadline: FAULT is
+    seen at the next servo step, invalid data at the next read, stale data once older
+    than state_timeout. Debounced faults (tracking, dropped commands) have none here."""
+    period, timeout = w.controller.servo_period, w.controller.limits.state_timeout
+    if f.fault_after is not None:
+        accepted = [c for c in w.robot.commands if c.is_motion and c.accepted]
+        return {"t_inject": accepted[w.robot.faults.fault_after - 1].t, "deadline": period}
+    if f.invalid_after is not None:
+        return {"t_inject": t0, "deadline": period}
+    if f.stale_after is not None:
+        return {"t_inject": t0, "deadline": timeout + period}
+    return {}
+
+
+@pytest.mark.hazard("R8")
 @pytest.mark.parametrize("duration, trips", [(0.05, False), (0.5, True)])
-def test_tracking_deviation_is_debounced(duration: float, trips: bool) -> None:
+def test_tracking_deviation_is_debounced(duration: float, trips: bool, reliability) -> None:  # type: ignore[no-untyped-def]
     """A 5 mm reading glitch shorter than the 0.1 s latency does not trip; a longer one does."""
     w = make_world()
     pts, _ = raster_points(w.controller, row_spacing=4e-3)
@@ -143,13 +168,15 @@ def test_tracking_deviation_is_debounced(duration: float, trips: bool) -> None:
     if trips:
         with pytest.raises(RobotError, match="tracking error"):
             w.controller.slide(pts, depth=3e-3, speed=5e-3)
+        record_safe_stop(reliability, "tracking", w.robot, w.controller)
         assert_no_motion_after_fault(w)
     else:
         out = w.controller.slide(pts, depth=3e-3, speed=5e-3)
         assert w.controller.state == "ready" and len(out) == len(pts)
 
 
-def test_no_contact_is_a_fault() -> None:
+@pytest.mark.hazard("R8")
+def test_no_contact_is_a_fault(reliability) -> None:  # type: ignore[no-untyped-def]
     """Commanded deep into the tissue but no deflection: a bad registration (R8)."""
     w = make_world()
     w.controller.transit((5e-3, 5e-3), 7e-3)
@@ -158,10 +185,12 @@ def test_no_contact_is_a_fault() -> None:
     pts, _ = w.controller.slide_points([[15e-3, 5e-3]], spacing=1e-3, start=(5e-3, 5e-3))
     with pytest.raises(RobotError, match="contact"):
         w.controller.slide(pts, depth=7e-3, speed=5e-3)
+    record_safe_stop(reliability, "contact mismatch", w.robot, w.controller)
     assert_no_motion_after_fault(w)
 
 
-def test_store_failure_stops_the_robot() -> None:
+@pytest.mark.hazard("L3")
+def test_store_failure_stops_the_robot(reliability) -> None:  # type: ignore[no-untyped-def]
     w = make_world()
     w.controller.transit((1e-3, 1e-3), 3e-3)
     n = {"k": 0}
@@ -174,6 +203,7 @@ def test_store_failure_stops_the_robot() -> None:
     pts, _ = w.controller.slide_points([[15e-3, 1e-3]], spacing=1e-3, start=(1e-3, 1e-3))
     with pytest.raises(OSError):
         w.controller.slide(pts, depth=3e-3, speed=5e-3, sink=sink)
+    record_safe_stop(reliability, "disk full", w.robot, w.controller)
     assert_no_motion_after_fault(w)
     assert "store" in w.controller.fault_reason
 

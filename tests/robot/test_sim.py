@@ -52,6 +52,7 @@ def test_positioning_error_is_about_the_configured_rms_and_seeded() -> None:
     assert np.array_equal(exact.measured_cp().position, g)
 
 
+@pytest.mark.hazard("R3")
 def test_servo_step_beyond_max_speed_is_refused_naming_the_limit() -> None:
     r = ready(position_error=0.0, max_speed=0.01, move_speed=0.01)
     p = r.setpoint_cp().position
@@ -63,6 +64,7 @@ def test_servo_step_beyond_max_speed_is_refused_naming_the_limit() -> None:
     assert not r.commands[-1].accepted
 
 
+@pytest.mark.hazard("R7")
 def test_fault_at_time_drops_every_later_motion_and_never_re_enables() -> None:
     r = ready(faults=Faults(fault_at=100.0, fault_message="encoder/pot mismatch"))
     r.sleep(200.0)
@@ -76,6 +78,7 @@ def test_fault_at_time_drops_every_later_motion_and_never_re_enables() -> None:
     assert "encoder/pot mismatch" in r.fault_message
 
 
+@pytest.mark.hazard("R7")
 def test_fault_during_a_move_stops_it() -> None:
     r = ready(position_error=0.0, faults=Faults(fault_after=2))  # home was #1
     start = r.setpoint_cp().position
@@ -84,6 +87,7 @@ def test_fault_during_a_move_stops_it() -> None:
     assert r.operating_state() is OperatingState.FAULT
 
 
+@pytest.mark.hazard("R5")
 def test_stale_and_invalid_state() -> None:
     r = ready(faults=Faults(stale_after=50.0))
     r.sleep(60.0)
@@ -94,6 +98,7 @@ def test_stale_and_invalid_state() -> None:
         r2.measured_cp()
 
 
+@pytest.mark.hazard("R6")
 def test_hanging_and_rejected_moves() -> None:
     r = ready(faults=Faults(hang_after=1))  # home is move 0
     t0 = r.now()
@@ -105,6 +110,7 @@ def test_hanging_and_rejected_moves() -> None:
     assert "RCM" in r2.commands[-1].note and not r2.commands[-1].accepted
 
 
+@pytest.mark.hazard("R6")
 def test_unreachable_goal_is_rejected() -> None:
     r = ready()
     assert r.move_cp([0.0, 0.0, -0.9]).wait(1.0) is False

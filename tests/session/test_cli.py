@@ -17,6 +17,7 @@ RECORDINGS = Path(os.environ.get("PALPATE_DVRK_RECORDINGS", REPO.parent / "share
 SMALL = ["--grid", "30", "--width-mm", "20", "--height-mm", "20", "--area-cm2", "0.5", "--n-initial", "9", "--iterations", "3", "--batch-size", "4"]
 
 
+@pytest.mark.hazard("C3")
 def test_run_list_show_export_resume(tmp_path: Path) -> None:
     db = str(tmp_path / "s.db")
     r = CliRunner().invoke(session_group, ["run", "--db", db, "--id", "s1", *SMALL])
@@ -53,6 +54,7 @@ def test_raster_run_and_show(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
 
 
+@pytest.mark.hazard("C1")
 def test_bad_options_fail_before_anything_is_written(tmp_path: Path) -> None:
     db = tmp_path / "bad.db"
     r = CliRunner().invoke(session_group, ["run", "--db", str(db), "--alpha", "1.5", *SMALL])
@@ -64,6 +66,7 @@ def test_bad_options_fail_before_anything_is_written(tmp_path: Path) -> None:
             assert s.sessions() == []
 
 
+@pytest.mark.hazard("L5")
 def test_corrupt_log_is_refused_by_the_cli(tmp_path: Path) -> None:
     db = tmp_path / "junk.db"
     db.write_bytes(b"not a database" * 100)

@@ -3,8 +3,9 @@
 A child process runs ``palpate session run|resume --ack`` and prints ``ack SEQ`` after
 each commit; the parent SIGKILLs it after a random number of acknowledgements or at a
 random instant (during imports, registration, replay, GP updates or commits), checks the
-log, and resumes. At least 20 kills; the resumed sessions must end exactly as an
-uninterrupted run with the same seed.
+log, and resumes. ``--kill9-trials N`` (or $PALPATE_KILL9_TRIALS) kills, 200 by default;
+the resumed sessions must end exactly as an uninterrupted run with the same seed. Every
+check is also recorded for the reliability summary (durability figures).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ SPEC = [
     "--grid", "30", "--width-mm", "20", "--height-mm", "20", "--area-cm2", "0.5",
     "--n-initial", "9", "--iterations", "6", "--batch-size", "4", "--seed", "3",
 ]  # fmt: skip
-KILLS = 20
+SEED = 20260  # the kill schedule's seed
+COMMIT_BATCH = 1  # samples per commit in palpate.session.runner.execute (one commit per sample)
 
 
 def _env() -> dict[str, str]:
@@ -83,8 +85,10 @@ def _run_until_killed(cmd: list[str], rng: np.random.Generator) -> tuple[int | N
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(400)
-def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupted_run(tmp_path: Path) -> None:
+@pytest.mark.hazard("L1", "L2")
+@pytest.mark.timeout(900)
+def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupted_run(tmp_path: Path, reliability, pytestconfig) -> None:  # type: ignore[no-untyped-def]
+    KILLS = pytestconfig.getoption("kill9_trials")
     ref_db = tmp_path / "ref.db"
     out = subprocess.run(_cli("run", "--db", str(ref_db), "--id", "ref", *SPEC), env=_env(), capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
@@ -94,15 +98,18 @@ def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupt
     assert len(reference) > 100
 
     db = tmp_path / "crash.db"
-    rng = np.random.default_rng(20260)
+    rng = np.random.default_rng(SEED)
     kills = 0
     mid = 0  # kills that landed after the child had committed something
     finished: list[str] = []
+    interrupted: set[str] = set()  # sessions killed after they were created
     victim = 0
-    while kills < KILLS or not finished:
+    # Go on until KILLS kills, and then until the session killed last is resumed to its end.
+    while kills < KILLS or not finished or f"victim{victim}" in interrupted:
         sid = f"victim{victim}"
         with SessionStore(db) as s:
             status = {i.id: i.status for i in s.sessions()}
+            stored_before = s.info(sid).n_measurements if sid in status else 0
         exists = sid in status
         if status.get(sid) == "complete":  # killed after its final commit
             finished.append(sid)
@@ -114,7 +121,12 @@ def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupt
         else:
             code, acked = _run_until_killed(cmd, rng)
         with SessionStore(db) as s:
-            assert s.integrity_check() == "ok"
+            integrity = s.integrity_check()
+            rows = s.rows(sid) if sid in {i.id for i in s.sessions()} else []
+            _record_trial(reliability, integrity, rows, acked, stored_before, killed=code is None)
+            if code is None and rows:
+                interrupted.add(sid)
+            assert integrity == "ok"
             if sid in {i.id for i in s.sessions()}:
                 seqs = [r.seq for r in s.rows(sid)]
                 assert seqs == list(range(len(seqs))), "stored seqs must be contiguous, each exactly once"
@@ -132,12 +144,33 @@ def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupt
     assert kills >= KILLS
     assert mid >= KILLS // 2, f"only {mid} of {kills} kills landed mid-session"
     print(f"kill -9: {kills} kills ({mid} mid-session), {len(finished)} sessions resumed to completion")
+    reliability.record("durability", "kill9_trials", kills, seed=SEED)
     with SessionStore(db) as s:
+        done = {sid: s.info(sid).status == "complete" for sid in finished}
+        equal = {sid: _comparable(s, sid) == reference and np.array_equal(replay(s, sid).gp.grid_mean, ref_mean) for sid in finished}
+        resumed = sorted(interrupted & set(finished))
+        reliability.record("durability", "resumes", sum(done[sid] for sid in resumed), of=len(interrupted), seed=SEED)
+        reliability.record("durability", "resumes_equal", sum(equal[sid] for sid in resumed), of=len(resumed), seed=SEED)
+        assert interrupted <= set(finished)  # every interrupted session was resumed to its end
         for sid in finished:
-            info = s.info(sid)
-            assert info.status == "complete"
-            assert _comparable(s, sid) == reference
-            assert np.array_equal(replay(s, sid).gp.grid_mean, ref_mean)
+            assert done[sid]
+            assert equal[sid]
+
+
+def _record_trial(reliability, integrity: str, rows: list, acked: list[int], stored_before: int, *, killed: bool) -> None:  # type: ignore[no-untyped-def,type-arg]
+    """The durability figures of one attempt, from the reopened log: integrity, acknowledged
+    rows lost, duplicates and, after a kill, the committed but unacknowledged tail (the
+    runner commits every sample, so its bound is COMMIT_BATCH = 1 sample)."""
+    seqs = [r.seq for r in rows]
+    reliability.record("durability", "integrity_failures", int(integrity != "ok"), of=1, seed=SEED)
+    reliability.record("durability", "acked_lost", len(set(acked) - set(seqs)), of=len(acked), seed=SEED)
+    reliability.record("durability", "duplicates_after_resume", len(seqs) - len(set(seqs)), of=len(seqs), seed=SEED)
+    if killed:
+        last = max(acked) + 1 if acked else stored_before  # rows the parent knows are committed
+        tail = max(0, len(seqs) - last)
+        reliability.record("durability", "unacked_tail", tail, limit=COMMIT_BATCH, seed=SEED)
+        span = rows[-1].t - (rows[last - 1].t if last > 0 else rows[0].t) if tail else 0.0
+        reliability.record("durability", "unacked_tail_time", span, seed=SEED)
 
 
 class _NoKill:

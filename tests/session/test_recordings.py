@@ -55,6 +55,7 @@ def test_synthetic_recording_rows_drift_outliers_and_map(tmp_path: Path) -> None
     assert y[0] > y[1] + 1000
 
 
+@pytest.mark.hazard("C1")
 def test_malformed_recordings_are_refused(tmp_path: Path) -> None:
     f = tmp_path / "bad.csv"
     f.write_text("value,x_m,y_m\n1,2,3\n")

@@ -42,6 +42,7 @@ def test_plans_start_from_the_probe_position_and_never_repeat_a_candidate():
         s.ask()
 
 
+@pytest.mark.hazard("G3")
 def test_rejected_tell_leaves_the_session_unchanged():
     ws, shape, s, tissue = _setup()
     p = s.ask()
@@ -74,6 +75,7 @@ def test_along_path_samples_and_partial_tells():
     assert s.iteration == 2 and s.n_measurements == 5 + 10 + 9
 
 
+@pytest.mark.hazard("G2")
 def test_flat_data_means_no_boundary():
     """G2: constant observations leave the boundary undefined instead of inventing one."""
     ws, shape, s, tissue = _setup()
@@ -85,6 +87,7 @@ def test_flat_data_means_no_boundary():
     assert len(q) == 10
 
 
+@pytest.mark.hazard("G6", "L2", "C3")
 def test_replaying_the_tells_reproduces_the_session_exactly():
     """G6 / L2: same seed and same log give the same batches, bit for bit."""
     ws, shape, s, tissue = _setup(seed=7)
@@ -122,16 +125,19 @@ def test_end_to_end_error_falls_below_a_bound():
         ({"level": "known"}, "known_level"),
     ],
 )
+@pytest.mark.hazard("C1")
 def test_bad_config(kw, msg):
     with pytest.raises(ConfigError, match=msg):
         SessionConfig(**kw)
 
 
+@pytest.mark.hazard("C1", "G5")
 def test_batch_larger_than_the_grid():
     with pytest.raises(ConfigError, match="grid"):
         Session(Workspace(0.01, 0.01, nx=3, ny=3), SessionConfig(batch_size=10))
 
 
+@pytest.mark.hazard("C1")
 def test_config_round_trips_and_rejects_unknown_keys():
     cfg = SessionConfig(algorithm="ucb", seed=3)
     assert SessionConfig.from_dict(cfg.to_dict()) == cfg

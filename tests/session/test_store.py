@@ -28,6 +28,7 @@ def store(tmp_path: Path) -> SessionStore:
     s.close()
 
 
+@pytest.mark.hazard("L1", "L2")
 def test_append_is_durable_ordered_and_idempotent(store: SessionStore) -> None:
     sid = store.create_session("adaptive", {"a": 1})
     with store.lock(sid):
@@ -68,6 +69,7 @@ time.sleep(60)
 """
 
 
+@pytest.mark.hazard("L4")
 def test_second_writer_is_refused_with_the_pid_and_a_dead_holder_is_taken_over(tmp_path: Path) -> None:
     db = tmp_path / "log.db"
     with SessionStore(db) as s:
@@ -88,6 +90,7 @@ def test_second_writer_is_refused_with_the_pid_and_a_dead_holder_is_taken_over(t
         s.release(sid)
 
 
+@pytest.mark.hazard("L4")
 def test_connection_is_never_used_across_fork(store: SessionStore) -> None:
     sid = store.create_session("adaptive", {})
     pid = os.fork()
@@ -119,6 +122,7 @@ def _refused_untouched(path: Path, match: str = "corrupt or unsupported") -> Non
     assert path.read_bytes() == before, "a refused log must never be modified"
 
 
+@pytest.mark.hazard("L5")
 def test_corrupt_or_foreign_files_fail_loudly_and_stay_untouched(tmp_path: Path) -> None:
     # Not SQLite at all.
     junk = tmp_path / "junk.db"
@@ -158,6 +162,7 @@ def test_corrupt_or_foreign_files_fail_loudly_and_stay_untouched(tmp_path: Path)
     _refused_untouched(trunc)
 
 
+@pytest.mark.hazard("L5")
 def test_flipped_page_bytes_are_detected(tmp_path: Path) -> None:
     p = tmp_path / "page.db"
     _make_log(p, n=2000)
@@ -172,6 +177,7 @@ def test_flipped_page_bytes_are_detected(tmp_path: Path) -> None:
     _refused_untouched(p)
 
 
+@pytest.mark.hazard("L5")
 def test_readonly_open_and_exports(tmp_path: Path) -> None:
     p = tmp_path / "log.db"
     sid = _make_log(p, n=50)
@@ -191,7 +197,8 @@ def test_readonly_open_and_exports(tmp_path: Path) -> None:
     ro.close()
 
 
-def test_disk_full_is_reported_and_nothing_is_silently_dropped(tmp_path: Path) -> None:
+@pytest.mark.hazard("L3")
+def test_disk_full_is_reported_and_nothing_is_silently_dropped(tmp_path: Path, reliability) -> None:  # type: ignore[no-untyped-def]
     s = SessionStore(tmp_path / "full.db")
     sid = s.create_session("adaptive", {})
     s.acquire(sid)
@@ -202,7 +209,9 @@ def test_disk_full_is_reported_and_nothing_is_silently_dropped(tmp_path: Path) -
         for i in range(100000):
             s.append(sid, row(i))
             acked.append(i)
-    assert [r.seq for r in s.rows(sid)] == acked  # every acknowledged row is there
+    stored = [r.seq for r in s.rows(sid)]
+    reliability.record("durability", "io_silent_loss", len(set(acked) - set(stored)), of=1, cls="disk full")
+    assert stored == acked  # every acknowledged row is there
     s.close()
 
 
