@@ -239,9 +239,7 @@ class _SessionPlugin:
                 return
             data_file = str(Path(d) / ".coverage")
         self.imported_before = [m for m in _safety_module_names() if m in sys.modules]
-        cov = coverage.Coverage(
-            data_file=data_file, data_suffix=data_file is not None, branch=True, include=[str(f) for f in files], config_file=False
-        )
+        cov = _coverage(coverage, data_file, files, suffix=data_file is not None)
         cov.start()
         self.coverage = cov
 
@@ -369,7 +367,7 @@ class _SessionPlugin:
         counts: dict[str, int] = {}
         for o in self.outcomes.values():
             counts[o] = counts.get(o, 0) + 1
-        partial = bool(self.deselected or sel["keyword"] or sel["markexpr"] or sel["lf"] or not sel["from_testpaths"])
+        partial = bool(self.deselected or sel["keyword"] or sel["markexpr"] or sel["lf"] or sel["explicit_args"])
         return {
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "duration_s": round(time.time() - self.t0, 1),
@@ -420,9 +418,7 @@ class _SessionPlugin:
         try:
             if cov is None:  # the xdist controller: combine the workers' data
                 assert self.cov_dir is not None
-                cov = coverage.Coverage(
-                    data_file=str(Path(self.cov_dir) / ".coverage"), branch=True, include=[str(f) for f in files], config_file=False
-                )
+                cov = _coverage(coverage, str(Path(self.cov_dir) / ".coverage"), files, suffix=False)
                 cov.combine([self.cov_dir], keep=False)
             out = Path(tempfile.mkdtemp(prefix="palpate-reliability-json-")) / "cov.json"
             try:
@@ -463,6 +459,14 @@ class _SessionPlugin:
         return res
 
 
+def _coverage(coverage: Any, data_file: str | None, files: list[Path], *, suffix: bool) -> Any:
+    """A branch-coverage measurement of ``files`` only (no .coveragerc, no warnings: a
+    session that imports none of them just reports them as not measured)."""
+    cov = coverage.Coverage(data_file=data_file, data_suffix=suffix, branch=True, include=[str(f) for f in files], config_file=False)
+    cov.set_option("run:disable_warnings", ["no-data-collected", "module-not-imported", "module-not-measured"])
+    return cov
+
+
 def _safety_module_names() -> list[str]:
     return ["palpate." + m.removesuffix(".py").replace("/", ".") for m in SAFETY_MODULES]
 
@@ -493,10 +497,10 @@ def _summary_path(config: pytest.Config) -> Path | None:
 
 
 def _selection(config: pytest.Config) -> dict[str, Any]:
-    from_testpaths = config.args_source is pytest.Config.ArgsSource.TESTPATHS
+    explicit = config.args_source is pytest.Config.ArgsSource.ARGS and list(config.args) != config.getini("testpaths")
     return {
         "args": list(config.args),
-        "from_testpaths": from_testpaths,
+        "explicit_args": explicit,
         "keyword": config.getoption("keyword", "") or "",
         "markexpr": config.getoption("markexpr", "") or "",
         "lf": bool(config.getoption("lf", False)),
