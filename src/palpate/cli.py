@@ -297,20 +297,18 @@ def _json_default(o: Any) -> Any:
 def _resolve_tumor(arg: str, width_mm: float | None, height_mm: float | None, units: str) -> tuple[Any, Any]:
     """Workspace and tumor Shape from a thesis name or a file (WKT, GeoJSON, mask image)."""
     from palpate.errors import ConfigError, GeometryError
+    from palpate.experiments.shapes import EXTRA_SHAPES
     from palpate.experiments.trial import thesis_tumor
     from palpate.geometry import Shape, Workspace
 
     scale = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}[units]
-    if arg in ("disk", "horseshoe"):
+    names = ("disk", "horseshoe", *EXTRA_SHAPES)
+    if arg in names:
         ws = Workspace((width_mm or 50.0) * 1e-3, (height_mm or 25.0) * 1e-3)
         return ws, thesis_tumor(arg, ws)
-    if arg == "ellipse":
-        ws = Workspace((width_mm or 50.0) * 1e-3, (height_mm or 25.0) * 1e-3)
-        x0, y0, x1, y1 = ws.bounds
-        return ws, Shape.ellipse(((x0 + x1) / 2, (y0 + y1) / 2), (8e-3, 4.5e-3), angle_deg=30.0)
     p = Path(arg)
     if not p.exists():
-        raise ConfigError(f"--tumor must be disk, horseshoe, ellipse or an existing file (WKT, GeoJSON, PNG mask); got {arg!r}")
+        raise ConfigError(f"--tumor must be one of {', '.join(names)} or an existing file (WKT, GeoJSON, PNG mask); got {arg!r}")
     suffix = p.suffix.lower()
     if suffix in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
         from PIL import Image, UnidentifiedImageError
@@ -366,7 +364,8 @@ def demo(out_dir: Path, seed: int, as_json: bool, method: str) -> None:
 
 @main.command()
 @click.option("--tumor", default="horseshoe", show_default=True,
-              help="disk | horseshoe | ellipse | a file: WKT (.wkt), GeoJSON (.json/.geojson) or a top-view mask image (.png).")
+              help="disk | horseshoe | ellipse | rectangle | cross | kidney | small-edge | two-disks (palpate.experiments.shapes) "
+                   "| a file: WKT (.wkt), GeoJSON (.json/.geojson) or a top-view mask image (.png).")
 @click.option("--width", "width_mm", type=float, default=None, help="Workspace width along x, mm (default 50, or from the image).")
 @click.option("--height", "height_mm", type=float, default=None, help="Workspace height along y, mm (default 25, or from the image).")
 @click.option("--units", default="mm", show_default=True, type=click.Choice(["mm", "cm", "m"]), help="Units of a WKT/GeoJSON file.")

@@ -13,15 +13,14 @@ name                      what it is
 ``beyond``                data-driven: 2 EVR batches (exploration), then misclassification
                           probability ``Phi(-|mu - h| / sigma)``, with 2 of each batch's 10
                           points in the tumor's interior while the plateau level is poorly
-                          determined; the plateau level; a 3.5 mm SE kernel. Needs no Ymin,
-                          Ymax or slope.
+                          determined; the plateau level; 3.5 mm, SE or Matern 5/2 kernel,
+                          whichever has the larger marginal likelihood after each batch.
+                          Needs no Ymin, Ymax or slope.
 ``beyond-bias``           ``beyond`` with the bias-aware model (linear trend, detrended mean)
 ``beyond-known``          ``beyond`` with the level known (a calibrated probe; 0.5 for the
                           simulator's unit range)
 ``beyond-ils``            ``beyond`` with ILS-UCB after the EVR batches
 ``beyond-m32``            ablation: session 1's ``beyond`` (Matern 3/2, no interior samples)
-``beyond-se``             ablation: ``beyond-m32`` with the SE kernel
-``beyond-m32-interior``   ablation: ``beyond-m32`` with the interior samples
 ``beyond-loo``            ablation: ``beyond-m32`` with leave-one-out distances in every plateau
                           fit (``level_loo=True``; measured worse at 10 % and 25 % noise)
 ``beyond-loo-final``      ablation: leave-one-out distances in the final fit only
@@ -78,7 +77,7 @@ class Method:
 #: Session 1's ``beyond`` (Matern 3/2, no interior samples), kept as an ablation.
 _BEYOND_M32: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e-3, "extra": {"level": "plateau"}}
 _BEYOND_ILS: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e-3, "kernel": "se",
-                               "extra": {"level": "plateau", "interior_per_batch": 2}}
+                               "extra": {"level": "plateau", "interior_per_batch": 2, "kernel_select": ("se", "matern52")}}
 _BEYOND: dict[str, Any] = {**_BEYOND_ILS, "algorithm": "evr:2,misclassification"}
 
 
@@ -95,12 +94,9 @@ METHODS: Mapping[str, Method] = MappingProxyType({
         Method("ucb", "thesis: upper confidence bound", {"algorithm": "ucb"}),
         Method("ils-ucb", "thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2", {"algorithm": "ils-ucb"}),
         Method("beyond", "2 EVR batches then misclassification probability (2 interior samples per batch while "
-               "the level is uncertain), plateau level, 3.5 mm SE", _BEYOND),
+               "the level is uncertain), plateau level, 3.5 mm SE or Matern 5/2 by evidence", _BEYOND),
         Method("beyond-ils", "beyond with ILS-UCB after the EVR batches", _BEYOND_ILS),
         Method("beyond-m32", "ablation: session 1's beyond (Matern 3/2, no interior samples)", _BEYOND_M32),
-        Method("beyond-m32-interior", "ablation: beyond-m32 + interior samples (Matern 3/2)",
-               _with_extra(_BEYOND_M32, interior_per_batch=2)),
-        Method("beyond-se", "ablation: beyond-m32 with the SE kernel (no interior samples)", {**_BEYOND_M32, "kernel": "se"}),
         Method("beyond-bias", "beyond + bias-aware model (linear trend, detrended mean)",
                _with_extra(_BEYOND, bias_aware=True)),
         Method("beyond-known", "beyond with the known level (calibrated probe)",

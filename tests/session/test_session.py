@@ -6,6 +6,7 @@ import pytest
 from palpate.errors import ConfigError, DataError, NoContrastError
 from palpate.experiments.trial import run_session
 from palpate.geometry import Workspace, thesis_disk
+from palpate.gp.model import GPHyperparameters
 from palpate.session import Session, SessionConfig
 from palpate.tissue import SigmoidTissue
 
@@ -212,3 +213,52 @@ def test_interior_samples_only_while_the_plateau_level_is_uncertain():
     always = _replayed(ws, log, interior_per_batch=2, interior_above=0.0).ask().points
     assert np.array_equal(adaptive, plain)
     assert not np.array_equal(always, plain)
+
+
+@pytest.mark.parametrize(
+    "ks, msg",
+    [
+        (("se",), "at least two"),
+        (("se", "se"), "distinct"),
+        (("se", "rbf"), "unknown kernel"),
+    ],
+)
+def test_bad_kernel_select(ks, msg):
+    with pytest.raises(ConfigError, match=msg):
+        SessionConfig(kernel_select=ks)
+
+
+def test_kernel_select_round_trips_from_json_lists():
+    cfg = SessionConfig(kernel_select=["se", "matern52"])
+    assert cfg.kernel_select == ("se", "matern52")
+    assert SessionConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_kernel_select_needs_the_exact_gp():
+    from palpate.gp.local import LocalGP
+
+    ws = Workspace(0.05, 0.025, nx=100, ny=50)
+    with pytest.raises(ConfigError, match="kernel_select needs the exact"):
+        Session(ws, SessionConfig(kernel_select=("se", "matern52")), gp=LocalGP(grid=ws.grid))
+
+
+def _final_kernel(shape_name, noise, seed=5):
+    from palpate.experiments.trial import thesis_tumor
+
+    ws = Workspace(0.05, 0.025, nx=100, ny=50)
+    shape = thesis_tumor(shape_name, ws)
+    s = Session(ws, SessionConfig(seed=seed, level="plateau", algorithm="evr:2,misclassification",
+                                  hyper=GPHyperparameters(lengthscale=3.5e-3, noise_std=max(noise, 0.01), kernel="se"),
+                                  kernel_select=("se", "matern52")))
+    run_session(s, SigmoidTissue(shape, ws, noise=noise), np.random.default_rng(seed))
+    kernels = [h["kernel"] for h in s.history]
+    assert s.gp.hyper.kernel == kernels[-1]
+    best = max(("se", "matern52"), key=lambda k: s.gp.log_marginal_likelihood(dataclasses.replace(s.gp.hyper, kernel=k)))
+    assert s.gp.hyper.kernel == best  # the kernel in use is the evidence's choice for the final data
+    return kernels[-1]
+
+
+def test_kernel_select_leaves_se_for_matern_52_where_se_rings():
+    """A rotated rectangle at 1 % noise: the SE mean rings around the corners; the evidence says so."""
+    assert _final_kernel("rectangle", 0.01) == "matern52"
+    assert _final_kernel("disk", 0.01) == "se"

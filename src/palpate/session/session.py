@@ -11,7 +11,7 @@ into a new session reproduces it exactly.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -26,7 +26,7 @@ from palpate.acquisition import (
     parse_acquisition,
 )
 from palpate.boundary import MIN_CONTRAST, BoundaryMetrics, evaluate, implicit_level, region
-from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError
+from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError, NumericalFailure
 from palpate.geometry import Shape, Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
 from palpate.gp.protocol import GridModel
@@ -112,6 +112,13 @@ class SessionConfig:
       otherwise). Boundary-seeking samples hug the edge, so the inner plateau is
       extrapolated and the level drifts low at 10 % noise (measured: 0.466 against the
       true 0.5 on the horseshoe); a few interior samples pin it (docs/beyond.md).
+    * ``kernel_select``: candidate kernels (e.g. ``("se", "matern52")``); after every
+      completed batch the model switches to the candidate with the largest log marginal
+      likelihood of the data so far (the other hyperparameters unchanged; exact GP only).
+      An SE kernel fits a smooth edge best but rings around corners at low noise
+      (the mean swings to -0.8 on a rotated rectangle at 1 % noise, and the implicit
+      start of the plateau level then puts every sample inside); the evidence prefers
+      Matern 5/2 exactly there (docs/beyond.md). The kernel in use is in ``history``.
     * ``delta``: the confident sets' level (:mod:`palpate.confidence`).
     * ``confidence_radius``: the confident sets' band and the stopping rule's expected
       misclassified area are taken over the grid points within this many (largest)
@@ -147,8 +154,11 @@ class SessionConfig:
     delta: float = 0.05
     interior_per_batch: int = 0
     interior_above: float | None = 0.01
+    kernel_select: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.kernel_select, list):
+            object.__setattr__(self, "kernel_select", tuple(self.kernel_select))
         try:
             parse_acquisition(self.algorithm, gamma=0.5)  # validates names and schedule syntax
         except ConfigError as exc:
@@ -186,6 +196,15 @@ class SessionConfig:
         if self.interior_above is not None and not (isinstance(self.interior_above, int | float)
                                                     and math.isfinite(self.interior_above) and self.interior_above >= 0):
             raise ConfigError(f"interior_above must be None or a fraction >= 0 of the plateau contrast; got {self.interior_above!r}")
+        if self.kernel_select is not None:
+            from palpate.gp.kernels import KERNELS
+
+            ks = self.kernel_select
+            if not (isinstance(ks, tuple) and len(ks) >= 2 and all(isinstance(k, str) for k in ks) and len(set(ks)) == len(ks)):
+                raise ConfigError(f"kernel_select must be None or at least two distinct kernel names; got {ks!r}")
+            bad = [k for k in ks if k not in KERNELS]
+            if bad:
+                raise ConfigError(f"kernel_select: unknown kernel(s) {bad}; expected names from {', '.join(KERNELS)}")
         if not (isinstance(self.delta, int | float) and 0.0 < self.delta < 0.5):
             raise ConfigError(f"delta must be in (0, 0.5); got {self.delta!r}")
         if self.level == "known" and self.known_level is None:
@@ -307,6 +326,8 @@ class Session:
         self.gp: GridModel = gp or GaussianProcess(
             self.config.hyper, grid=workspace.grid, mean=self.config.gp_mean, bounds=workspace.bounds
         )
+        if self.config.kernel_select is not None and not isinstance(self.gp, GaussianProcess):
+            raise ConfigError(f"kernel_select needs the exact GaussianProcess; the session uses {type(self.gp).__name__}")
         self.acquisition = acquisition or self.config.acquisition()
         self.level_rule = level_rule or self.config.level_rule()
         self.iteration = 0
@@ -490,6 +511,25 @@ class Session:
             return self.acquisition.at(max(self.iteration, 1))
         return self.acquisition
 
+    def _select_kernel(self) -> None:
+        """Switch to the candidate kernel of largest log marginal likelihood (``kernel_select``)."""
+        cands = self.config.kernel_select
+        if cands is None or not isinstance(self.gp, GaussianProcess) or self.gp.n < 10:
+            return
+        hp = self.gp.hyper
+        lml: dict[str, float] = {}
+        for k in cands:
+            try:
+                v = self.gp.log_marginal_likelihood(replace(hp, kernel=k))
+            except (NumericalFailure, np.linalg.LinAlgError):
+                v = -math.inf
+            lml[k] = v if math.isfinite(v) else -math.inf
+        best = max(cands, key=lambda k: (lml[k], -cands.index(k)))
+        if not math.isfinite(lml[best]):
+            return
+        if best != hp.kernel:
+            self.gp.set_hyperparameters(replace(hp, kernel=best))
+
     def _interior_count(self, lvl: float | None, acq: Acquisition) -> int:
         k = self.config.interior_per_batch
         if not k or lvl is None or acq.name == "evr":
@@ -572,6 +612,7 @@ class Session:
             if pend.batch is not None:
                 self._chosen[pend.batch.indices] = True
             if not remaining:
+                self._select_kernel()
                 self.history.append(
                     {
                         "iteration": pend.plan.iteration,
@@ -580,6 +621,7 @@ class Session:
                         "tour_length": pend.plan.tour_length,
                         "level": pend.plan.level,
                         "n_measurements": self.gp.n,
+                        "kernel": getattr(getattr(self.gp, "hyper", None), "kernel", None),
                     }
                 )
                 self.path_length += pend.plan.tour_length
