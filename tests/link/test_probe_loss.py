@@ -29,7 +29,7 @@ from palpate.robot import PalpationController, SafetyLimits, Sample  # noqa: E40
 from palpate.session.runner import sample_to_row  # noqa: E402
 from palpate.session.store import SessionStore  # noqa: E402
 from tests.link import protocol_emptyread  # noqa: E402
-from tests.robot.world import H, W, World, make_world  # noqa: E402
+from tests.robot.world import H, W, World, make_world, safe_stop_commands  # noqa: E402
 
 if "tests.link" not in serial.protocol_handler_packages:
     serial.protocol_handler_packages.append("tests.link")
@@ -39,6 +39,10 @@ SPEED = 5e-3  # m/s
 SPACING = 0.25e-3  # one sample per 0.25 mm: 5 servo steps per sample
 TRIGGER = 6  # inject the fault after this many committed samples
 PROBE_SILENCE = 0.1  # s
+# Host-time silence allowed while nothing is injected. The probe is watched during the
+# transits too, and on this shared 2-core machine host stalls of 100-190 ms were measured
+# (1-5 polls in 2,559), so the 100 ms deadline is armed at the injection only.
+HOST_SLACK = 0.5  # s
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +63,7 @@ def _run_until_fault(
     sid = store.create_session("raster", {"test": "probe_loss"})
     probe = SerialProbe(port, calibration=calibration, silence_timeout_s=0.5)
     probe.open()
-    sensor = PalpSensor(probe, clock=w.robot.now, silence_timeout_s=PROBE_SILENCE)
+    sensor = PalpSensor(probe, clock=w.robot.now, silence_timeout_s=HOST_SLACK)
     ctrl = PalpationController(w.robot, sensor, w.registration.plane, w.workspace, SafetyLimits.thesis())
     committed: list[int] = []
     t_inject = [float("nan")]
@@ -69,6 +73,7 @@ def _run_until_fault(
         committed.append(s.seq)
         if len(committed) == TRIGGER:
             t_inject[0] = w.robot.now()
+            sensor.silence_timeout_s = PROBE_SILENCE
             inject()
 
     with store.lock(sid):
@@ -88,9 +93,12 @@ def _assert_safe_stop(
 ) -> None:
     assert ctrl.state == "fault" and ctrl.fault_reason.startswith("probe_lost")
     assert ctrl.fault_time is not None
-    # hold() sent once, at the fault; no motion command (or re-enable/home) after it.
-    holds = [c for c in w.robot.commands if c.name == "hold" and c.t >= ctrl.fault_time]
-    assert len(holds) == 1
+    # The safe stop: hold() at the fault, one retract to the safe height along the
+    # surface normal, and nothing after (no re-enable/home either).
+    assert safe_stop_commands(w.robot, ctrl) == ["hold", "move_cp"]
+    stop = ctrl.safe_stop
+    assert stop is not None and stop.kind == "probe" and stop.retract == "done", stop
+    assert stop.height == pytest.approx(SafetyLimits.thesis().safe_height, abs=3e-3)  # ~1 mm positioning error
     assert w.robot.motion_commands_after(ctrl.fault_time + 1e-12) == []
     assert not [c for c in w.robot.commands if c.t > ctrl.fault_time and c.name in ("enable", "home")]
     # Within the probe-silence deadline, in simulated time, after the fault was injected.
@@ -125,7 +133,7 @@ def test_silent_stream_with_the_port_open_stops_safely_and_resumes_only_explicit
         t_fault = ctrl.fault_time
         assert t_fault is not None
         with SerialProbe(pty.port, calibration=calibration) as probe:
-            sensor2 = PalpSensor(probe, clock=w.robot.now)
+            sensor2 = PalpSensor(probe, clock=w.robot.now, silence_timeout_s=HOST_SLACK)
             sensor2.poll()
             time.sleep(0.05)
             assert w.robot.motion_commands_after(t_fault + 1e-12) == []
@@ -160,16 +168,17 @@ def test_port_vanishing_mid_sweep_stops_safely(tmp_path: Path, calibration: Cali
 
 
 def test_sim_probe_disconnect_through_the_controller() -> None:
-    """The in-process sim:// backend, no pty: an injected disconnect after 400 samples."""
+    """The in-process sim:// backend, no pty: an injected disconnect 400 samples into the slide."""
     w = make_world()
-    with SimulatedProbe(_device(), realtime=False, block=3, fail_after=("disconnect", 400)) as probe:
+    with SimulatedProbe(_device(), realtime=False, block=3) as probe:
         sensor = PalpSensor(probe, clock=w.robot.now)
         ctrl = PalpationController(w.robot, sensor, w.registration.plane, w.workspace, SafetyLimits.thesis())
-        ctrl.transit((2e-3, H / 2), DEPTH)
+        ctrl.transit((2e-3, H / 2), DEPTH)  # the probe is watched during the transit too
+        probe.fail_after = ("disconnect", probe.device.index + 400)
         pts, _ = ctrl.slide_points([(W - 2e-3, H / 2)], spacing=SPACING, start=(2e-3, H / 2))
         got: list[Sample] = []
         with pytest.raises(ProbeLost, match="probe_lost: ProbeError: simulated probe disconnected"):
             ctrl.slide(pts, depth=DEPTH, speed=SPEED, sink=got.append)
     assert ctrl.fault_time is not None
-    assert w.robot.motion_commands_after(ctrl.fault_time + 1e-12) == []
+    assert safe_stop_commands(w.robot, ctrl) == ["hold", "move_cp"]
     assert 0 < len(got) < len(pts)

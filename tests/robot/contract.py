@@ -77,6 +77,34 @@ class RobotContract:
         assert np.linalg.norm(p2 - far) > 5e-3
         assert handle.wait(0.5) is False
 
+    def test_wait_watches_a_running_move_and_passes_its_error_on(self, robot: Robot, position_tolerance: float) -> None:
+        """``wait(watch=...)`` calls ``watch`` while the move runs (the probe watchdog
+        during transits) and an exception from it leaves ``wait`` at once."""
+        home = _ready(robot)
+        far = home + np.array([0.03, 0.0, 0.0])
+        calls: list[float] = []
+        assert robot.move_cp(far).wait(10.0, watch=lambda: calls.append(robot.now()), watch_period=0.02) is True
+        assert len(calls) >= 3 and np.all(np.diff(calls) > 0)
+        assert np.linalg.norm(robot.measured_cp(max_age=1.0).position - far) < position_tolerance
+
+        class WatchdogTripped(Exception):
+            pass
+
+        seen: list[float] = []
+
+        def watch() -> None:
+            seen.append(robot.now())
+            if len(seen) == 3:
+                raise WatchdogTripped
+
+        handle = robot.move_cp(home)
+        with pytest.raises(WatchdogTripped):
+            handle.wait(10.0, watch=watch, watch_period=0.02)
+        robot.hold()
+        robot.sleep(0.2)
+        assert len(seen) == 3
+        assert np.linalg.norm(robot.measured_cp(max_age=1.0).position - home) > 5e-3, "the move did not stop at hold()"
+
     def test_move_before_enable_is_rejected(self, robot: Robot) -> None:
         if robot.operating_state() is OperatingState.ENABLED:
             pytest.skip("backend starts enabled")

@@ -10,17 +10,20 @@ import pytest
 from palpate.errors import ConfigError, RobotError, RobotTimeout, SafetyError
 from palpate.robot import Faults, SafetyLimits
 from palpate.robot.routines import raster_points
-from tests.robot.world import H, W, make_world
+from tests.robot.world import H, W, make_world, safe_stop_commands
 
 
 def n_motion(world) -> int:  # type: ignore[no-untyped-def]
     return sum(1 for c in world.robot.commands if c.is_motion)
 
 
-def assert_no_motion_after_fault(world) -> None:  # type: ignore[no-untyped-def]
+def assert_no_motion_after_fault(world, *, retract: bool = False) -> None:  # type: ignore[no-untyped-def]
     c = world.controller
     assert c.state == "fault"
     assert c.fault_time is not None
+    # The safe stop: hold, then (probe-side faults only) one retract, and nothing after.
+    assert safe_stop_commands(world.robot, c) == (["hold", "move_cp"] if retract else ["hold"])
+    assert c.safe_stop is not None and (c.safe_stop.retract == "done") is retract
     after = world.robot.motion_commands_after(c.fault_time + 1e-12)
     assert after == [], f"motion commands after the fault: {after[:3]}"
     # No automatic re-enable or re-home either.
@@ -158,7 +161,7 @@ def test_no_contact_is_a_fault() -> None:
     pts, _ = w.controller.slide_points([[15e-3, 5e-3]], spacing=1e-3, start=(5e-3, 5e-3))
     with pytest.raises(RobotError, match="contact"):
         w.controller.slide(pts, depth=7e-3, speed=5e-3)
-    assert_no_motion_after_fault(w)
+    assert_no_motion_after_fault(w, retract=True)  # a probe-side fault: hold, retract
 
 
 def test_store_failure_stops_the_robot() -> None:

@@ -47,3 +47,14 @@ def make_world(*, faults: Faults | None = None, seed: int = 0, position_error: f
         robot.faults = faults
     ctrl = PalpationController(robot, probe, reg.plane, reg.workspace(nx=grid, ny=grid), limits or SafetyLimits.thesis())
     return World(robot, probe, phantom, reg, ctrl, ctrl.workspace, shape)
+
+
+def safe_stop_commands(robot: SimulatedRobot, controller: PalpationController) -> list[str]:
+    """Names of the commands the robot received from the safe stop's ``hold()`` on (the
+    first hold of the run, sent at the fault time): ``["hold"]`` for a robot fault,
+    ``["hold", "move_cp"]`` for a probe-side fault with its retract."""
+    holds = [i for i, c in enumerate(robot.commands) if c.name == "hold"]
+    assert holds, "no hold() was sent"
+    first = robot.commands[holds[0]]
+    assert controller.fault_time is not None and first.t == controller.fault_time
+    return [c.name for c in robot.commands[holds[0] :]]

@@ -44,6 +44,11 @@ class SampleFlag(enum.IntFlag):
     #: (RELIABILITY P3; :class:`~palpate.probe.rate.RateMonitor`). Informational: the
     #: sample itself is not excluded, the consumer decides (``PalpSensor`` stops).
     RATE_ALARM = 1 << 8
+    #: The first sample after a reconnect (RELIABILITY P4): the link was re-opened and
+    #: re-identified, and the sequence check, the unwrap counter, the moving average and
+    #: the rate monitor started over, so no sample before the gap is joined to one after
+    #: it. How many samples the gap lost is unknown. Informational, not excluded.
+    LINK_RESET = 1 << 9
 
 
 #: Flags that make a sample unusable as a measurement.

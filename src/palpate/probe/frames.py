@@ -163,6 +163,8 @@ class StreamStats:
         Frames missing in total (sum of the gap sizes).
     banners:
         Valid banners seen.
+    reconnects:
+        Times the stream was restarted after a reconnect (:meth:`FrameParser.reset_link`).
     rate:
         The windowed sample-rate monitor's snapshot (RELIABILITY P3), filled in by the
         probe backends (None from a bare parser).
@@ -175,6 +177,7 @@ class StreamStats:
     missing: int = 0
     banners: int = 0
     rate: RateStatus | None = None
+    reconnects: int = 0
 
     @property
     def rejected(self) -> int:
@@ -224,6 +227,7 @@ class FrameParser:
         self._last_seq: int | None = None
         self._t_last: int | None = None
         self._t_wraps = 0
+        self._reconnects = 0
 
     @property
     def stats(self) -> StreamStats:
@@ -235,7 +239,22 @@ class FrameParser:
             gaps=self._gaps,
             missing=self._missing,
             banners=self._banners,
+            reconnects=self._reconnects,
         )
+
+    def reset_link(self, *, count: bool = True) -> None:
+        """Start a new stream after a reconnect: drop the pending partial line, require a
+        new banner (when ``require_banner``) and forget the last sequence number and the
+        device-time unwrap, so nothing after the gap is compared with, or joined to,
+        what came before it. The counters are kept; ``stats.reconnects`` counts the
+        resets made with ``count`` (one per gap, not per try)."""
+        self._buf.clear()
+        self._truncated = False
+        self.banner = None
+        self._last_seq = None
+        self._t_last = None
+        self._t_wraps = 0
+        self._reconnects += int(count)
 
     def feed(self, data: bytes) -> list[Frame]:
         """Parse ``data`` (any chunking); return the frames completed by it, in order."""

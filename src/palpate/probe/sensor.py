@@ -48,7 +48,7 @@ from typing import Any, Literal
 import numpy as np
 
 from palpate.errors import ConfigError, ProbeError
-from palpate.probe.device import Probe, Readings, open_probe
+from palpate.probe.device import Probe, Readings, ReconnectAttempt, ReconnectPolicy, open_probe
 from palpate.probe.flags import EXCLUDED, SampleFlag, describe_flags
 from palpate.probe.frames import StreamStats
 from palpate.robot.sensing import ProbeReading
@@ -162,6 +162,18 @@ class PalpSensor:
         self._last = r
         self._check(r)
         return len(r)
+
+    def reconnect(self, policy: ReconnectPolicy | None = None) -> list[ReconnectAttempt]:
+        """Re-open a lost probe (:meth:`~palpate.probe.device.ChainedProbe.reconnect`:
+        bounded, with back-off, handshake re-validated, stream state reset) and start
+        this sensor's own checks over; returns the tries. It moves nothing: a controller
+        that faulted stays in FAULT, and only a new one (an explicit resume, after
+        re-homing and re-registering) moves the robot again. Raises
+        :class:`~palpate.errors.ProbeError` when the probe does not come back."""
+        tries = self.probe.reconnect(policy)
+        self._invalid.clear()
+        self._last = None
+        return tries
 
     def _check(self, r: Readings) -> None:
         flags = r.flags.astype(np.int64)

@@ -174,6 +174,14 @@ class SerialProbe(ChainedProbe):
 
     # -- internals --------------------------------------------------------------------
 
+    def _begin_new_link(self, *, count: bool = True) -> None:
+        super()._begin_new_link(count=count)
+        with self._cond:
+            self._parser.reset_link(count=count)
+            self._queue.clear()
+            self._error = None
+            self._last_frame_t = 0.0
+
     def _handshake(self) -> None:
         deadline = time.monotonic() + self.handshake_timeout_s
         next_request = 0.0

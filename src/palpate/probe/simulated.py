@@ -731,11 +731,16 @@ class SimulatedProbe(ChainedProbe):
         self._parser.feed(self.device.boot())
         if self._parser.banner is None:
             raise ProbeTimeout("simulated probe did not identify (no banner)")
-        self._t_open = time.monotonic()
+        # Pace from where the device is (a reconnect re-opens a device mid-stream).
+        self._t_open = time.monotonic() - self.device.index / self.device.model.rate_hz
 
     def close(self) -> None:
         """Mark closed; idempotent."""
         self._closed = True
+
+    def _begin_new_link(self, *, count: bool = True) -> None:
+        super()._begin_new_link(count=count)
+        self._parser.reset_link(count=count)
 
     def _due(self) -> int:
         if not self.realtime:

@@ -2,7 +2,7 @@
 over ROS 1 (``dvrk://PSM1``, imported only when used), safety limits and routines."""
 
 from palpate.robot.interface import Command, MoveHandle, OperatingState, Pose, Robot, open_robot
-from palpate.robot.safety import PalpationController, SafetyLimits, Sample, slide_points
+from palpate.robot.safety import PalpationController, SafeStop, SafetyLimits, Sample, slide_points
 from palpate.robot.sensing import ProbeReading, Sensor, SimulatedProbe, TissuePlane
 from palpate.robot.sim import Faults, SimulatedRobot
 
@@ -17,6 +17,7 @@ __all__ = [
     "Faults",
     "SafetyLimits",
     "PalpationController",
+    "SafeStop",
     "Sample",
     "slide_points",
     "TissuePlane",

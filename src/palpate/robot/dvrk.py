@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -108,12 +109,16 @@ class _Handle:
         st = self._robot._state_msg
         return bool(st is not None and st.is_busy and st.header.stamp.to_sec() >= self._t_cmd)
 
-    def wait(self, timeout: float = 30.0) -> bool:
+    def wait(self, timeout: float = 30.0, *, watch: Callable[[], object] | None = None, watch_period: float = 0.01) -> bool:
         r = self._robot
         end = time.monotonic() + timeout
         start_deadline = time.monotonic() + min(timeout, r.busy_start_timeout)
         started = False
+        next_watch = time.monotonic() + watch_period
         while time.monotonic() < end:
+            if watch is not None and time.monotonic() >= next_watch:
+                watch()  # may raise: the move is left to the caller's hold()
+                next_watch = time.monotonic() + watch_period
             st = r._state_msg
             if st is not None and st.header.stamp.to_sec() >= self._t_cmd:
                 if st.state == OperatingState.FAULT.value:

@@ -14,6 +14,7 @@ A :class:`Robot` is a context manager: leaving the ``with`` block holds the robo
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
@@ -128,8 +129,13 @@ class Command:
 class MoveHandle(Protocol):
     """What ``move_cp`` returns (CRTK ``wait_move_handle``)."""
 
-    def wait(self, timeout: float = 30.0) -> bool:
-        """Block until the move ends; True if it completed, False on timeout or rejection."""
+    def wait(self, timeout: float = 30.0, *, watch: Callable[[], object] | None = None, watch_period: float = 0.01) -> bool:
+        """Block until the move ends; True if it completed, False on timeout or rejection.
+
+        ``watch`` (palpate's addition to CRTK's ``wait``): called about every
+        ``watch_period`` seconds (robot clock) while the move runs, e.g. to check that the
+        probe is still alive during a transit; an exception it raises propagates out of
+        ``wait`` with the move still running (the caller then holds)."""
         ...
 
     def is_busy(self) -> bool: ...

@@ -4,20 +4,37 @@ Limits are refused, never clamped: a target outside the registered workspace, an
 indentation beyond ``max_indentation``, a speed beyond ``max_speed`` or stale robot
 state raises :class:`~palpate.errors.SafetyError` / :class:`~palpate.errors.RobotTimeout`
 naming the limit, and puts the :class:`PalpationController` into its terminal FAULT
-state: it holds the robot once and sends no further motion command (RELIABILITY R1-R8).
-A sensor with ``poll()`` (the PALP probe's :class:`~palpate.probe.sensor.PalpSensor`) is
-polled before every servo command; a silent, lost or faulted probe is a FAULT too and
-raises :class:`~palpate.errors.ProbeLost` (P4).
+state (RELIABILITY R1-R8).
+
+The safe stop depends on which side faulted (:class:`SafeStop` records what was done):
+
+* **robot faults** (the arm in FAULT, tracking error, stale or invalid state, a rejected
+  or unfinished move) and refused commands: ``hold()`` once, and no command after (R7);
+* **probe-side faults** (the probe silent, lost or faulted, the tip at its hard stop, no
+  contact where contact was commanded): ``hold()``, then one retract (``move_cp``) along
+  the registered surface's normal to ``safe_height`` above the surface, and nothing
+  after (P4, R2, R8). A retract only reduces the hazard (RELIABILITY R1), so it is sent
+  although the controller is in FAULT, but it has checks of its own: it is not sent to
+  an arm that is not ENABLED or whose state is stale, and a retract that fails is
+  reported in :attr:`PalpationController.safe_stop`, followed by one more ``hold()``,
+  never retried;
+* a store that cannot commit: ``hold()`` once (the log is the run's record; L3).
+
+A sensor with ``poll()`` (the PALP probe's :class:`~palpate.probe.sensor.PalpSensor`)
+is polled before every servo command while sliding and, through the move handle's
+``watch`` callback, every ``servo_period`` while a ``move_cp`` transit runs, so a probe
+lost mid-transit stops it within the probe's silence deadline too (P4).
 Measurements taken before the fault stay with the caller (the store commits each one
 before it counts).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,10 +42,10 @@ from numpy.typing import ArrayLike, NDArray
 from palpate.errors import ConfigError, ProbeError, ProbeLost, RobotError, RobotTimeout, SafetyError
 from palpate.geometry import Workspace
 from palpate.planning import sample_path
-from palpate.robot.interface import OperatingState, Pose, Robot
+from palpate.robot.interface import MoveHandle, OperatingState, Pose, Robot
 from palpate.robot.sensing import CONTACT_THRESHOLD, ProbeReading, Sensor, TissuePlane
 
-__all__ = ["SafetyLimits", "PalpationController", "Sample", "slide_points", "HARD_STOP", "SPEED_CEILING"]
+__all__ = ["SafetyLimits", "PalpationController", "SafeStop", "Sample", "slide_points", "HARD_STOP", "SPEED_CEILING"]
 
 F64 = NDArray[np.float64]
 
@@ -49,8 +66,8 @@ class SafetyLimits:
     ``state_timeout`` seconds a ``measured_cp`` may be old; ``goal_tolerance`` metres a
     reached pose may differ from its goal; ``tracking_tolerance`` metres the measured
     pose may differ from the setpoint for longer than ``tracking_latency`` seconds;
-    ``safe_height`` metres above the surface for transits (and the highest target
-    allowed); ``contact_threshold`` metres of deflection that means contact (4 sigma).
+    ``safe_height`` metres above the surface for transits, the height a probe-side safe
+    stop retracts to, and the highest target allowed; ``contact_threshold`` metres of deflection that means contact (4 sigma).
     ``boundary_tolerance`` metres: targets this close outside the workspace still count
     as on its boundary (floating-point slack only). ``allow_over_ceiling`` accepts
     limits above the built-in ceilings (recorded with the run).
@@ -142,6 +159,36 @@ class Sample:
 
 SampleSink = Callable[[Sample], None]
 
+#: How a safe stop ended its retract: ``"none"`` (robot fault, refusal or store: hold
+#: only, by design), ``"done"``, ``"not_needed"`` (already at or above the safe height),
+#: ``"refused"`` (the retract's own checks: arm not ENABLED, stale state; nothing sent)
+#: or ``"failed"`` (sent, did not complete; reported, never retried).
+RetractOutcome = Literal["none", "done", "not_needed", "refused", "failed"]
+
+
+@dataclass(frozen=True)
+class SafeStop:
+    """What :class:`PalpationController` did when it faulted.
+
+    ``reason`` the fault; ``kind`` ``"robot"`` (R5-R8: arm FAULT, tracking, stale state,
+    a failed move), ``"probe"`` (P4, P6, P7, R2, R8: probe lost or faulted, hard stop,
+    contact mismatch), ``"refused"`` (a command refused by a limit, R1-R4) or
+    ``"store"`` (a commit failed, L3). ``t_hold`` seconds (robot clock) when ``hold()``
+    was sent, ``t_end`` when the safe stop was over (the retract finished, failed or was
+    skipped). ``retract`` the :data:`RetractOutcome` and ``detail`` why;
+    ``retract_goal`` (3,) metres and ``height`` metres above the registered surface
+    where the tip ended (measured; None when unknown).
+    """
+
+    reason: str
+    kind: Literal["robot", "probe", "refused", "store"]
+    t_hold: float
+    t_end: float
+    retract: RetractOutcome
+    detail: str = ""
+    retract_goal: F64 | None = None
+    height: float | None = None
+
 
 class PalpationController:
     """Moves ``robot`` over ``plane`` within ``workspace`` and ``limits``; reads ``sensor``.
@@ -177,10 +224,16 @@ class PalpationController:
         self._no_contact_since: float | None = None
         self._commanded: F64 | None = None  # last commanded tissue point (2,)
         self.path_length = 0.0
+        #: What the safe stop did (None until a fault).
+        self.safe_stop: SafeStop | None = None
+        poll = getattr(sensor, "poll", None)
+        self._poll: Callable[[], object] | None = poll if callable(poll) else None
 
     # --- faults ---------------------------------------------------------------
-    def fault(self, reason: str) -> None:
-        """Enter the terminal FAULT state: hold once, log, never move again."""
+    def fault(self, reason: str, *, kind: Literal["robot", "probe", "refused", "store"] = "robot", retract: bool = False) -> None:
+        """Enter the terminal FAULT state (idempotent): ``hold()`` once and log; with
+        ``retract`` (probe-side faults) then retract to ``safe_height`` along the surface
+        normal (:meth:`_retract`). Nothing else is ever sent; :attr:`safe_stop` records it."""
         if self.state == "fault":
             return
         self.state = "fault"
@@ -191,13 +244,84 @@ class PalpationController:
             self.robot.hold()
         except Exception as exc:  # the robot may be gone; the fault stands
             self.events.append((self.robot.now(), "hold_failed", repr(exc)))
+        outcome: RetractOutcome = "none"
+        detail, goal, height = "hold only", None, None
+        if retract:
+            outcome, detail, goal, height = self._retract()
+            self.events.append((self.robot.now(), f"retract_{outcome}", detail))
+        self.safe_stop = SafeStop(reason, kind, self.fault_time, self.robot.now(), outcome, detail, goal, height)
+
+    def _retract(self) -> tuple[RetractOutcome, str, F64 | None, float | None]:
+        """One retract after a probe-side fault: from the held setpoint along the
+        registered plane's outward normal to ``safe_height`` above the surface.
+
+        Checked first (nothing is sent if a check fails: ``"refused"``): the arm is
+        ENABLED and homed, and ``measured_cp`` is fresh and valid. The move is
+        ``move_cp`` to ``setpoint + (depth + safe_height) * normal``; it is not checked
+        against the workspace (moving away from the tissue reduces any violation: R1).
+        A move that raises, does not complete in time, or ends farther than
+        ``goal_tolerance`` from its goal is ``"failed"``: one more ``hold()`` stops what
+        may still be moving, and it is not retried."""
+        r, lim = self.robot, self.limits
+        try:
+            st = r.operating_state()
+            if st is not OperatingState.ENABLED:
+                return "refused", f"arm is {st.value}{_robot_msg(r)}: no command is sent to it", None, None
+            if not r.is_homed():
+                return "refused", "arm is not homed", None, None
+            pose = r.measured_cp(max_age=lim.state_timeout)
+            if not pose.valid:
+                return "refused", "measured_cp is invalid (timestamp 0)", None, None
+            sp = r.setpoint_cp().position
+        except RobotError as exc:
+            return "refused", f"robot state unusable ({exc})", None, None
+        _, d_sp = self.plane.to_tissue(sp)
+        _, d_m = self.plane.to_tissue(pose.position)
+        h = lim.safe_height
+        if float(d_sp[0]) <= -h + 1e-9:  # commanded at or above the safe height already
+            return "not_needed", f"setpoint already {-float(d_sp[0]) * 1e3:.2f} mm above the surface", None, -float(d_m[0])
+        dist = float(d_sp[0]) + h
+        goal = sp + dist * self.plane.normal
+        timeout = 2.0 * dist / lim.max_speed + 5.0
+        t0 = r.now()
+        try:
+            ok = r.move_cp(goal).wait(timeout)
+        except (RobotError, ValueError) as exc:
+            self._hold_again()
+            return "failed", f"retract move_cp raised: {exc}", goal, None
+        try:
+            end = r.measured_cp(max_age=lim.state_timeout).position
+            height = -float(self.plane.to_tissue(end)[1][0])
+        except RobotError:
+            end, height = None, None
+        if not ok:
+            st = r.operating_state()
+            why = f"arm is {st.value}{_robot_msg(r)}" if st is not OperatingState.ENABLED else f"not completed within {timeout:.2f} s"
+            self._hold_again()
+            return "failed", f"retract to {h * 1e3:.1f} mm above the surface {why}", goal, height
+        miss = math.inf if end is None else float(np.linalg.norm(end - goal))
+        if miss > lim.goal_tolerance:
+            self._hold_again()
+            return "failed", f"retract ended {miss * 1e3:.2f} mm from its goal (goal_tolerance {lim.goal_tolerance * 1e3:.2f} mm)", goal, height
+        return (
+            "done",
+            f"retracted {dist * 1e3:.2f} mm along the surface normal to {h * 1e3:.1f} mm above the surface in {r.now() - t0:.3f} s",
+            goal,
+            height,
+        )
+
+    def _hold_again(self) -> None:
+        try:
+            self.robot.hold()
+        except Exception as exc:  # noqa: BLE001 - reported, the fault stands
+            self.events.append((self.robot.now(), "hold_failed", repr(exc)))
 
     def _probe_fail(self, exc: ProbeError) -> None:
-        """Safe stop on a probe that is silent, gone or faulted (RELIABILITY P4): FAULT
-        (hold once, no motion after), then raise :class:`~palpate.errors.ProbeLost`."""
+        """Safe stop on a probe that is silent, gone or faulted (RELIABILITY P4): FAULT,
+        hold, retract to the safe height, then raise :class:`~palpate.errors.ProbeLost`."""
         msg = str(exc)
         reason = msg if msg.startswith(("probe_lost", "probe_fault")) else f"probe_lost: {type(exc).__name__}: {msg}"
-        self.fault(reason)
+        self.fault(reason, kind="probe", retract=True)
         raise ProbeLost(reason) from exc
 
     def _poll_sensor(self) -> None:
@@ -206,13 +330,29 @@ class PalpationController:
         silence, loss or a fault flag, so a lost probe stops the slide within its silence
         deadline instead of at the next sample point. Sensors without ``poll`` are read
         at sample points only."""
-        poll = getattr(self.sensor, "poll", None)
+        poll = self._poll
         if poll is None:
             return
         try:
             poll()
         except ProbeError as exc:
             self._probe_fail(exc)
+
+    def _wait(self, handle: MoveHandle, timeout: float) -> bool:
+        """``handle.wait(timeout)``, watching the probe every ``servo_period`` while the
+        move runs when the sensor can be polled and the handle takes a ``watch``
+        callback (both backends do). A ``ProbeError`` from the watch propagates."""
+        if self._poll is None:
+            return handle.wait(timeout)
+        wait = handle.wait
+        try:
+            watched = "watch" in inspect.signature(wait).parameters
+        except (TypeError, ValueError):
+            watched = False
+        if not watched:
+            self.events.append((self.robot.now(), "transit_unwatched", f"{type(handle).__name__}.wait takes no watch"))
+            return handle.wait(timeout)
+        return bool(wait(timeout, watch=self._poll, watch_period=self.servo_period))
 
     def _read_sensor(self, key: int) -> ProbeReading:
         try:
@@ -230,8 +370,10 @@ class PalpationController:
         if not self.robot.is_homed():
             self._fail(RobotError("robot_state: arm is not homed"))
 
-    def _fail(self, exc: Exception) -> None:
-        self.fault(str(exc))
+    def _fail(self, exc: Exception, *, kind: Literal["robot", "probe"] = "robot") -> None:
+        """Fault and raise ``exc``: a ``SafetyError`` is a refusal (hold only), a
+        probe-side fault retracts, anything else is a robot fault (hold only)."""
+        self.fault(str(exc), kind="refused" if isinstance(exc, SafetyError) else kind, retract=kind == "probe")
         raise exc
 
     # --- checks ------------------------------------------------------------------
@@ -340,12 +482,13 @@ class PalpationController:
                         f"contact: commanded {depth * 1e3:.2f} mm deep but deflection {reading.deflection * 1e6:.1f} um "
                         f"< {self.limits.contact_threshold * 1e6:.1f} um for {t - self._no_contact_since:.3f} s "
                         "(no contact or a bad registration)"
-                    )
+                    ),
+                    kind="probe",
                 )
         else:
             self._no_contact_since = None
         if reading.deflection > HARD_STOP - HARD_STOP_MARGIN:
-            self._fail(RobotError(f"probe near its hard stop: deflection {reading.deflection * 1e3:.2f} mm"))
+            self._fail(RobotError(f"probe_fault: tip near its hard stop: deflection {reading.deflection * 1e3:.2f} mm"), kind="probe")
 
     # --- motion ------------------------------------------------------------------------
     def move_to(self, point: ArrayLike, *, timeout: float | None = None, check: bool = True) -> Pose:
@@ -362,7 +505,9 @@ class PalpationController:
             timeout = 2.0 * dist / self.limits.max_speed + 5.0
         try:
             handle = self.robot.move_cp(goal)
-            ok = handle.wait(timeout)
+            ok = self._wait(handle, timeout)
+        except ProbeError as exc:  # the watchdog during the transit (P4)
+            self._probe_fail(exc)
         except RobotError as exc:
             self._fail(RobotError(f"move_cp failed: {exc}"))
         if not ok:
@@ -468,7 +613,7 @@ class PalpationController:
                 try:
                     sink(s)
                 except Exception as exc:
-                    self.fault(f"store: {exc}")
+                    self.fault(f"store: {exc}", kind="store")
                     raise
             out.append(s)
         return out

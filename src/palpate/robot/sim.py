@@ -26,6 +26,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -140,12 +141,19 @@ class _Handle:
             return False
         return m.hangs or self._robot.now() < m.t0 + m.duration
 
-    def wait(self, timeout: float = 30.0) -> bool:
+    def wait(self, timeout: float = 30.0, *, watch: Callable[[], object] | None = None, watch_period: float = 0.01) -> bool:
+        """Advance the simulated clock until the move ends (True) or ``timeout`` s pass,
+        the move is rejected, stopped or the arm faults (False). With ``watch``, the
+        clock advances in steps of at most ``watch_period`` s and ``watch()`` is called
+        after each step while the move runs; an exception from it propagates (the move
+        is left running: the caller holds)."""
         m = self._move
         if m is None or m.rejected:
             return False
         if m.stopped_at is not None:
             return False
+        if watch is not None:
+            return self._watched(m, timeout, watch, watch_period)
         if m.hangs:
             self._robot.sleep(timeout)
             return False
@@ -156,8 +164,29 @@ class _Handle:
             return False
         if remaining > 0:
             self._robot.sleep(remaining)
-        # A fault during the move stops it.
+        return self._completed(m)
+
+    def _completed(self, m: _Move) -> bool:
+        # A fault or a hold during the move stops it.
         return self._robot._move is m and m.stopped_at is None and self._robot.operating_state() is not OperatingState.FAULT
+
+    def _watched(self, m: _Move, timeout: float, watch: Callable[[], object], period: float) -> bool:
+        if not (math.isfinite(period) and period > 0):
+            raise ConfigError(f"watch_period must be > 0 s; got {period!r}")
+        robot = self._robot
+        stop = robot.now() + timeout
+        end = math.inf if m.hangs else m.t0 + m.duration
+        while True:
+            now = robot.now()
+            if now >= end:
+                return self._completed(m)
+            if now >= stop:
+                return False
+            robot.sleep(min(period, end - now, stop - now))
+            if m.stopped_at is not None or robot.operating_state() is OperatingState.FAULT:
+                return False
+            if robot.now() < end:
+                watch()
 
 
 class SimulatedRobot:
