@@ -203,6 +203,10 @@ def test_disk_full_is_reported_and_nothing_is_silently_dropped(tmp_path: Path) -
             s.append(sid, row(i))
             acked.append(i)
     assert [r.seq for r in s.rows(sid)] == acked  # every acknowledged row is there
+    assert s.buffer.pending == 1  # the refused commit is held in memory, not dropped
+    s.db.execute(f"PRAGMA max_page_count = {pages + 1000}")  # room again
+    assert s.flush() == [(sid, len(acked))]
+    assert [r.seq for r in s.rows(sid)] == list(range(len(acked) + 1))
     s.close()
 
 

@@ -11,6 +11,7 @@ replayed into the session, and the interrupted batch goes on from its next point
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -288,8 +289,13 @@ def execute(
     Every sample is committed before it counts; ``on_commit(seq)`` is called after each
     commit (the acknowledgement). Raises ``StoreError`` for a complete, locked or
     code-changed session (``allow_code_change`` overrides and records it); a robot fault
-    marks the session ``interrupted`` with the reason and re-raises. Returns the finished
-    :class:`Session` for adaptive runs.
+    marks the session ``interrupted`` with the reason and re-raises, and the
+    controller's safe stop (hold, retract) is recorded as a ``safe_stop`` event. A log
+    that cannot be written (L3) stops the run the same way (``StoreError``; the session
+    is marked ``interrupted(store: ...)`` if the log still takes that much); the
+    samples it could not take stay in ``store``'s buffer, and calling ``execute`` again
+    with the same store (the resume) flushes them first (``on_commit`` for each), then
+    goes on. Returns the finished :class:`Session` for adaptive runs.
     """
     info = store.info(session_id)
     if info.status == "complete":
@@ -306,6 +312,10 @@ def execute(
                 )
             store.event(session_id, "code_changed", f"{info.code_hash} -> {here}")
         spec = RunSpec.from_dict(info.spec)
+        if store.buffer.pending:  # samples a failed commit left in memory (L3): first
+            for _, seq in store.flush(session_id):
+                if on_commit is not None:
+                    on_commit(seq)
         recorded = [row_to_sample(r) for r in store.rows(session_id)]
         if recorded and [s.seq for s in recorded] != list(range(len(recorded))):
             raise StoreError(f"session {session_id}: stored seqs are not contiguous from 0; the log is inconsistent")
@@ -320,6 +330,7 @@ def execute(
             if on_commit is not None:
                 on_commit(s.seq)
 
+        controller: PalpationController | None = None
         try:
             with robot:
                 # Never trust a pre-crash pose: enable, home and register again.
@@ -336,6 +347,7 @@ def execute(
                 reg = register_plane(robot, probe, corners, approach=ph.normal, state_timeout=limits.state_timeout)
                 store.set_plane(session_id, {**reg.plane.to_dict(), "residual": reg.residual, "contacts": reg.contacts.tolist()})
                 ctrl = PalpationController(robot, probe, reg.plane, ws, limits)
+                controller = ctrl
                 result: Session | None = None
                 if spec.protocol == "adaptive":
                     sess = Session(ws, spec.session)
@@ -346,10 +358,27 @@ def execute(
         except (RobotError, DataError) as exc:
             kind = "robot_fault" if isinstance(exc, RobotError) else "data"
             reason = str(exc) if str(exc).startswith(("robot_", "contact", "store", "probe_")) else f"{kind}: {exc}"
+            _record_safe_stop(store, session_id, controller)
             store.set_status(session_id, "interrupted", reason)
+            raise
+        except StoreError as exc:  # the log cannot take a sample: stopped, nothing acknowledged
+            with contextlib.suppress(StoreError):
+                _record_safe_stop(store, session_id, controller)
+                store.set_status(session_id, "interrupted", f"store: {exc}")
             raise
         store.set_status(session_id, "complete")
         return result
+
+
+def _record_safe_stop(store: SessionStore, session_id: str, controller: PalpationController | None) -> None:
+    """Log what the controller's safe stop did (hold, retract) with the session."""
+    stop = None if controller is None else controller.safe_stop
+    if stop is not None:
+        store.event(
+            session_id,
+            "safe_stop",
+            f"{stop.kind}: hold at t={stop.t_hold:.3f} s; retract {stop.retract} ({stop.detail}); t_end={stop.t_end:.3f} s",
+        )
 
 
 def replay(store: SessionStore, session_id: str) -> Session:
