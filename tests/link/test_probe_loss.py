@@ -4,9 +4,10 @@ PalpationController on a SimulatedRobot, every sample committed to a SessionStor
 A fault is injected from the store's sink after a fixed number of committed samples
 (deterministic, mid-sweep): the stream goes silent with the port open, the transport
 returns b'' forever, or the port vanishes (pty closed: EIO). Expected: a safe stop
-(hold, FAULT), ProbeLost "probe_lost", the session interrupted(probe_lost), every
-committed sample durable, no motion command after the fault, within the 100 ms
-probe-silence deadline in simulated time; motion again only after an explicit resume.
+(FAULT: hold, then one retract to the safe height), ProbeLost "probe_lost", the session
+interrupted(probe_lost), every committed sample durable, no command after the retract,
+within the 100 ms probe-silence deadline in simulated time; motion again only after an
+explicit resume.
 """
 
 from __future__ import annotations

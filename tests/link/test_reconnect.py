@@ -181,6 +181,8 @@ def test_another_firmware_coming_back_is_refused_at_once(tmp_path: Path, calibra
             with pytest.raises(ProbeError, match="firmware 2.0.0, not 1.2.0"):
                 probe.reconnect(FAST)
             assert len(probe.reconnect_log) == 1  # a definite answer: not retried
+            with pytest.raises(ProbeError, match="firmware 2.0.0, not 1.2.0"):
+                probe.reconnect(FAST)  # and still refused on the next call
     finally:
         for d in devs:
             d.close()

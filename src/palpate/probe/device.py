@@ -213,6 +213,7 @@ class ChainedProbe(abc.ABC):
         self._last_t: tuple[float, float] | None = None  # (t_s, host_t) of the last sample
         self._new_link = False  # the next sample is the first after a reconnect
         self._stash: tuple[list[Frame], list[float]] | None = None
+        self._known_firmware = ""
 
     @abc.abstractmethod
     def open(self) -> None:
@@ -267,7 +268,9 @@ class ChainedProbe(abc.ABC):
         succeeds. Nothing here moves a robot.
         """
         pol = policy if policy is not None else self.reconnect_policy
-        before = self.firmware
+        if not self._known_firmware:  # the device this probe first identified; kept for good
+            self._known_firmware = self.firmware
+        before = self._known_firmware
         self.close()
         self._begin_new_link()
         tries: list[ReconnectAttempt] = []
@@ -289,8 +292,10 @@ class ChainedProbe(abc.ABC):
                 continue
             if foreign:  # a definite answer: refused at once, not retried
                 self.close()
+                self._begin_new_link(count=False)
                 self._log_try(ReconnectAttempt(k, len(delays), delay, t, time.monotonic() - t, False, foreign), tries)
                 raise ProbeError(f"probe {self.url!r} {foreign}: another device? Not accepted; check it and open it anew")
+            self._known_firmware = self._known_firmware or self.firmware
             self._log_try(ReconnectAttempt(k, len(delays), delay, t, time.monotonic() - t, True), tries)
             return tries
         raise ProbeError(

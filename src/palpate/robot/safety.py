@@ -164,6 +164,8 @@ SampleSink = Callable[[Sample], None]
 #: ``"refused"`` (the retract's own checks: arm not ENABLED, stale state; nothing sent)
 #: or ``"failed"`` (sent, did not complete; reported, never retried).
 RetractOutcome = Literal["none", "done", "not_needed", "refused", "failed"]
+#: Which side faulted (see :class:`SafeStop`).
+FaultKind = Literal["robot", "probe", "refused", "store"]
 
 
 @dataclass(frozen=True)
@@ -181,7 +183,7 @@ class SafeStop:
     """
 
     reason: str
-    kind: Literal["robot", "probe", "refused", "store"]
+    kind: FaultKind
     t_hold: float
     t_end: float
     retract: RetractOutcome
@@ -230,10 +232,11 @@ class PalpationController:
         self._poll: Callable[[], object] | None = poll if callable(poll) else None
 
     # --- faults ---------------------------------------------------------------
-    def fault(self, reason: str, *, kind: Literal["robot", "probe", "refused", "store"] = "robot", retract: bool = False) -> None:
+    def fault(self, reason: str, *, kind: FaultKind = "robot", retract: bool = False) -> None:
         """Enter the terminal FAULT state (idempotent): ``hold()`` once and log; with
-        ``retract`` (probe-side faults) then retract to ``safe_height`` along the surface
-        normal (:meth:`_retract`). Nothing else is ever sent; :attr:`safe_stop` records it."""
+        ``retract`` (probe-side faults) then one retract to ``safe_height`` along the
+        surface normal (:meth:`_retract`; a failed retract is followed by one more
+        ``hold()``). Nothing else is ever sent; :attr:`safe_stop` records what was."""
         if self.state == "fault":
             return
         self.state = "fault"
@@ -370,7 +373,7 @@ class PalpationController:
         if not self.robot.is_homed():
             self._fail(RobotError("robot_state: arm is not homed"))
 
-    def _fail(self, exc: Exception, *, kind: Literal["robot", "probe"] = "robot") -> None:
+    def _fail(self, exc: Exception, *, kind: FaultKind = "robot") -> None:
         """Fault and raise ``exc``: a ``SafetyError`` is a refusal (hold only), a
         probe-side fault retracts, anything else is a robot fault (hold only)."""
         self.fault(str(exc), kind="refused" if isinstance(exc, SafetyError) else kind, retract=kind == "probe")
