@@ -135,7 +135,8 @@ def test_closing_with_rows_it_cannot_write_says_so(tmp_path: Path) -> None:
     _fill(s, sid, 0, 5)
     s.db.execute("PRAGMA query_only = ON")
     _fill(s, sid, 5, 3)
-    with pytest.raises(StoreError, match=r"3 unacknowledged row\(s\) .*seq 5..7.*never acknowledged"):
+    s.db.execute("PRAGMA query_only = OFF")  # the log could take them now, but close() does not write them
+    with pytest.raises(StoreError, match=r"3 unacknowledged row\(s\) still held \(seq 5..7\).*never acknowledged.*call flush\(\)"):
         s.close()
     with SessionStore(tmp_path / "log.db") as again:  # only acknowledged rows were journaled
         assert [r.seq for r in again.rows(sid)] == [0, 1, 2, 3, 4]

@@ -15,8 +15,8 @@ keeps the rows in a bounded in-memory buffer (``max_pending`` rows, default
 :data:`MAX_PENDING`); later rows of that session are held behind them, in order, and not
 written until an explicit :meth:`SessionStore.flush` succeeds (at a resume, or when the
 operator has made room). Past the bound, rows are refused with an error, never dropped;
-:attr:`SessionStore.buffer` reports the counts, and :meth:`SessionStore.close` says how
-many rows it could not write.
+:attr:`SessionStore.buffer` reports the counts, and :meth:`SessionStore.close` raises,
+naming the rows still held (it does not write them).
 
 **Files that are not what they claim (L5).** Files that are not palpate session logs,
 are corrupt, or have a newer schema fail loudly (:class:`~palpate.errors.StoreError`,
@@ -686,24 +686,17 @@ class SessionStore:
             raise _WriteFailed(f"could not write to {str(self.path)!r}: {exc}") from exc
 
     def close(self) -> None:
-        """Flush what the buffer holds, release this process's locks, mark the log
-        closed cleanly (checkpointed) and close it. Raises ``StoreError`` (after
-        closing) when held rows could not be written: they were never acknowledged and
-        are lost with this process; the message says which."""
+        """Release this process's locks, mark the log closed cleanly (checkpointed) and
+        close it. Rows still held from a failed commit are not written here (only an
+        explicit :meth:`flush` writes them): ``StoreError`` is raised after closing, saying
+        which rows were never written nor acknowledged and are lost with this process."""
         if os.getpid() != self._pid:
             return
-        lost: list[tuple[str, int]] = []
-        why = ""
-        if self.pending:
-            try:
-                self.flush()
-            except StoreError as exc:
-                lost = [(sid, r.seq) for sid, rows in self._pending.items() for r in rows]
-                why = str(exc)
+        lost = [(sid, r.seq) for sid, rows in self._pending.items() for r in rows]
         for sid in list(self._locks):
             with contextlib.suppress(Exception):
                 self.release(sid)
-        if not self.readonly and not lost:
+        if not self.readonly:
             with contextlib.suppress(StoreError, sqlite3.Error):
                 with self._tx() as db:
                     db.execute("INSERT OR REPLACE INTO meta VALUES ('wal', 'closed')")
@@ -717,8 +710,9 @@ class SessionStore:
         if lost:
             seqs = sorted(q for _, q in lost)
             raise StoreError(
-                f"closed {str(self.path)!r} with {len(lost)} unacknowledged row(s) that could not be written "
-                f"(seq {seqs[0]}..{seqs[-1]}): they were never acknowledged and are lost with this process ({why})"
+                f"closed {str(self.path)!r} with {len(lost)} unacknowledged row(s) still held (seq {seqs[0]}..{seqs[-1]}): "
+                f"never written, never acknowledged, and lost with this process (last error: {self._last_error}); "
+                "call flush() before close() to write them"
             )
 
     def __enter__(self) -> SessionStore:
