@@ -1,6 +1,7 @@
 """P6 and P7 through the controller: the PALP probe reaching its hard stop, a stuck
 sensor and an out-of-field (red range) magnet, each while sliding in contact on the
-simulated robot, must end in a safe stop (hold, FAULT, no motion after)."""
+simulated robot, must end in a safe stop (FAULT: hold, one retract to the safe height,
+nothing after)."""
 
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ def _slide(reliability, cls: str, device: SimulatedPalp, match: str, patch: Call
             ctrl.slide(pts, depth=DEPTH, speed=SPEED)
     record_safe_stop(reliability, cls, w.robot, ctrl, seed=7)
     w.controller = ctrl
-    assert_no_motion_after_fault(w)
+    assert_no_motion_after_fault(w, retract=True)  # probe-side faults: hold, then one retract
 
 
 def _press(t: np.ndarray, after: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:

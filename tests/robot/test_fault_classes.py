@@ -77,12 +77,15 @@ def test_a_store_error_mid_slide_stops_and_loses_nothing_acknowledged(tmp_path: 
         with pytest.raises(StoreError, match=error):
             w.controller.slide(pts, depth=3e-3, speed=5e-3, sink=sink)
         store._db = store._db._db  # type: ignore[attr-defined]
+        # L3: the sample whose commit failed is held, not dropped; written on an explicit flush.
+        assert store.buffer.pending == 1
+        acked += [q for _, q in store.flush()]
     store.close()
     with SessionStore.open_readonly(tmp_path / "io.db") as ro:
         stored = [r.seq for r in ro.rows(sid)]
         assert ro.integrity_check() == "ok"
     record_safe_stop(reliability, cls, w.robot, w.controller)
     reliability.record("durability", "io_silent_loss", len(set(acked) - set(stored)), of=1, cls=cls)
-    assert stored == acked == list(range(7))
+    assert stored == acked == list(range(8))
     assert "store" in w.controller.fault_reason
     assert_no_motion_after_fault(w)
