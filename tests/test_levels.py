@@ -9,6 +9,7 @@ import pytest
 from scipy.special import expit
 
 from palpate.boundary import evaluate, implicit_level, region
+from palpate.errors import ConfigError
 from palpate.geometry import Shape, thesis_horseshoe, thesis_workspace
 from palpate.levels import (
     DegenerateFit,
@@ -104,8 +105,37 @@ def test_degenerate_fit_falls_back_to_implicit_with_a_warning() -> None:
     rule = PlateauLevel()
     with pytest.warns(LevelFallbackWarning):
         h = rule.compute(mu, ws, X, y)
-    assert h == pytest.approx(implicit_level(mu, 0.5))
+    assert h == pytest.approx(implicit_level(np.clip(mu, y.min(), y.max()), 0.5))
     assert rule.fit_ is None and rule.fallback_reason_
+    raw = PlateauLevel(start="implicit")
+    with pytest.warns(LevelFallbackWarning):
+        assert raw.compute(mu, ws, X, y) == pytest.approx(implicit_level(mu, 0.5))
+
+
+def test_a_ringing_mean_does_not_derail_the_clipped_start() -> None:
+    """A smooth kernel's mean swings below every sample far from the data: the raw implicit
+    level is then near 0, every sample is inside its contour and the fit is degenerate."""
+    from palpate.geometry import thesis_disk
+
+    ws = thesis_workspace(nx=100, ny=50)
+    disk = thesis_disk(ws)
+    tissue = SigmoidTissue(disk, ws)
+    mu = tissue.truth(ws.grid).copy()
+    far = (ws.grid[:, 0] > 0.044) & (ws.grid[:, 1] < 0.006)  # a corner no sample reaches
+    mu[far] = -1.2
+    rng = np.random.default_rng(8)
+    X = ws.grid[rng.choice(np.flatnonzero(~far), 120, replace=False)]
+    y = tissue.truth(X)
+    raw = PlateauLevel(start="implicit")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LevelFallbackWarning)
+        h_raw = raw.compute(mu, ws, X, y)
+    assert raw.fallback_reason_ is not None and h_raw < 0.0
+    rule = PlateauLevel()
+    h = rule.compute(mu, ws, X, y)
+    assert rule.fallback_reason_ is None and h == pytest.approx(0.5, abs=5e-3)
+    with pytest.raises(ConfigError, match="start"):
+        PlateauLevel(start="median")
 
 
 def test_few_samples_fall_back_silently() -> None:

@@ -402,6 +402,16 @@ class PlateauLevel:
         at 10 % and 25 % noise (docs/beyond.md). Off by default; needs the exact GP
         (otherwise the plain distances are used).
 
+    start:
+        Where the iteration starts and what it falls back to: ``"clipped"`` (default),
+        the implicit level of the mean clipped to the range of the samples' values;
+        ``"implicit"``, of the raw mean (session 1's rule). A smooth kernel's mean rings
+        beyond the data where it must bend sharply (an SE mean down to -1.1 where the
+        samples span 0..1, measured on the horseshoe with the bias-aware model at 1 %
+        noise): the raw implicit level is then near 0, every sample lies inside its
+        contour, the fit is degenerate and the session stays on that level (62 % error).
+        The values outside the samples' range are extrapolation, not tissue.
+
     Learned state (sklearn style, trailing underscore): ``level_``, ``fit_`` (the last
     :class:`PlateauFit` or None), ``fallback_reason_`` (why the last call fell back, or
     None), ``frozen_`` (the frozen level or None).
@@ -429,7 +439,11 @@ class PlateauLevel:
         saturate_residual_tol: float | None = None,
         loo: bool | str = False,
         loo_radius: float = 3.5e-3,
+        start: str = "clipped",
     ) -> None:
+        if start not in ("clipped", "implicit"):
+            raise ConfigError(f"start must be 'clipped' or 'implicit'; got {start!r}")
+        self.start = start
         if loo not in (False, True, "final"):
             raise ConfigError(f"loo must be False, True or 'final'; got {loo!r}")
         self.loo = loo
@@ -542,9 +556,12 @@ class PlateauLevel:
         falls back to the implicit level), only ``NoContrastError`` for a flat map.
         """
         m = np.asarray(mu, dtype=np.float64)
-        h0 = implicit_level(m, self.alpha)
         P = as_points(X, name="X")
         v = np.asarray(y, dtype=np.float64).reshape(-1)
+        if self.start == "clipped" and len(v) and np.ptp(v) > 0:
+            h0 = implicit_level(np.clip(m, float(v.min()), float(v.max())), self.alpha)
+        else:
+            h0 = implicit_level(m, self.alpha)
         self.fit_ = None
         self.fallback_reason_ = None
         self.level_std_ = 0.0

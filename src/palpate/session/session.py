@@ -97,7 +97,10 @@ class SessionConfig:
     * ``level="plateau"``: the data-driven :class:`palpate.levels.PlateauLevel`, frozen
       from iteration ``level_freeze_after`` on (``None``: never), refitted once at the
       end when ``level_refit_final``; ``level_loo`` (``True`` / ``"final"``, off by
-      default: measured worse) takes the fit's distances to the leave-one-out boundary.
+      default: measured worse) takes the fit's distances to the leave-one-out boundary;
+      ``level_start`` (``"clipped"``, default, or ``"implicit"``, session 1's rule) is the
+      fit's starting and fallback level: the implicit level of the mean clipped to the
+      samples' range, or of the raw mean (:class:`palpate.levels.PlateauLevel`).
     * ``bias_aware=True``: the GP gets a linear trend ``[1, x, y] beta`` with a vague
       prior (universal kriging; implies ``mean="linear"``), and the level, the region
       and the acquisition use the *detrended* mean ``mu - (H beta - beta_0)``.
@@ -155,6 +158,7 @@ class SessionConfig:
     interior_per_batch: int = 0
     interior_above: float | None = 0.01
     kernel_select: tuple[str, ...] | None = None
+    level_start: str = "clipped"
 
     def __post_init__(self) -> None:
         if isinstance(self.kernel_select, list):
@@ -181,6 +185,8 @@ class SessionConfig:
             raise ConfigError(f"bias_aware=True uses mean='linear'; got mean={self.mean!r}")
         if self.level_freeze_after is not None and not (isinstance(self.level_freeze_after, int) and self.level_freeze_after >= 0):
             raise ConfigError(f"level_freeze_after must be None or an integer >= 0; got {self.level_freeze_after!r}")
+        if self.level_start not in ("clipped", "implicit"):
+            raise ConfigError(f"level_start must be 'clipped' or 'implicit'; got {self.level_start!r}")
         if self.level_loo not in (False, True, "final"):
             raise ConfigError(f"level_loo must be False, True or 'final'; got {self.level_loo!r}")
         if self.confidence_radius is not None and not (isinstance(self.confidence_radius, int | float)
@@ -235,6 +241,7 @@ class SessionConfig:
                                 keep_best=self.level_keep_best, max_rel_level_std=self.level_max_rel_std,
                                 hold_last_good=self.level_hold_last_good, saturate_above=self.level_saturate_above,
                                 saturate_residual_tol=self.level_saturate_residual_tol, loo=self.level_loo,
+                                start=self.level_start,
                                 loo_radius=float(np.max(np.atleast_1d(np.asarray(self.hyper.lengthscale, dtype=np.float64)))))
         return ImplicitLevel(self.alpha)
 
