@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import shapely
 
-from palpate.boundary import evaluate, implicit_level, region, symmetric_difference_percent
-from palpate.errors import ConfigError, NoContrastError
+from palpate.boundary import evaluate, implicit_level, region, supported_components, symmetric_difference_percent
+from palpate.errors import ConfigError, DataError, NoContrastError
 from palpate.geometry import Shape, Workspace
 
 
@@ -69,3 +69,22 @@ def test_sigmoid_map_at_mid_level_recovers_the_disk(workspace, disk):
 def test_shape_helpers(workspace):
     s = Shape.rectangle((0.02, 0.01), (0.01, 0.004), angle_deg=30)
     assert s.area == pytest.approx(4e-5)
+
+
+def test_only_components_with_a_measurement_above_the_level_are_kept():
+    ws = Workspace(0.05, 0.025, nx=100, ny=50)
+    g = ws.grid
+    blob = lambda c, r: np.exp(-np.sum((g - c) ** 2, axis=1) / (2 * r**2))  # noqa: E731
+    mu = blob((0.015, 0.012), 4e-3) + 0.8 * blob((0.042, 0.004), 1.5e-3)  # a tumor and an island
+    est = region(mu, ws, 0.5)
+    assert len(est.geoms) == 2
+    pts = np.array([[0.015, 0.012], [0.016, 0.011], [0.03, 0.02]])
+    kept = supported_components(est, pts, [0.9, 0.8, 0.1], 0.5)
+    assert kept.geom_type == "Polygon" and kept.contains(shapely.Point(0.015, 0.012))
+    assert kept.area == pytest.approx(est.geoms[0].area if est.geoms[0].contains(shapely.Point(0.015, 0.012)) else est.geoms[1].area)
+    # a sample above the level in the island keeps both; none above keeps the estimate as it is
+    both = supported_components(est, np.vstack([pts, [[0.042, 0.004]]]), [0.9, 0.8, 0.1, 0.7], 0.5)
+    assert both.area == pytest.approx(est.area)
+    assert supported_components(est, pts, [0.1, 0.2, 0.3], 0.5).area == pytest.approx(est.area)
+    with pytest.raises(DataError, match="same length"):
+        supported_components(est, pts, [0.9], 0.5)

@@ -23,7 +23,7 @@ from shapely.geometry.base import BaseGeometry
 from palpate.errors import ConfigError, DataError, NoContrastError
 from palpate.geometry import Shape, Workspace, _filled_to_polygons
 
-__all__ = ["implicit_level", "region", "BoundaryMetrics", "evaluate", "symmetric_difference_percent"]
+__all__ = ["implicit_level", "region", "supported_components", "BoundaryMetrics", "evaluate", "symmetric_difference_percent"]
 
 F64 = NDArray[np.float64]
 
@@ -70,6 +70,32 @@ def region(mu: ArrayLike, workspace: Workspace, level: float) -> BaseGeometry:
     if not polys:
         return MultiPolygon()
     return shapely.unary_union(polys)
+
+
+def supported_components(estimate: BaseGeometry, points: ArrayLike, values: ArrayLike, level: float) -> BaseGeometry:
+    """The components of ``estimate`` that contain a measurement above ``level``.
+
+    ``points`` (n, 2), metres, and ``values`` (n,) are the measurements. A component of
+    ``{mu > h}`` without any measurement above ``h`` inside it is the model's
+    extrapolation, not a finding: a smooth kernel's mean overshoots the level in
+    unexplored tissue next to a sharp bend (measured: 4 and 8 mm^2 islands at the
+    border of the search region with an SE kernel at 1 % noise). When no component is
+    supported, ``estimate`` is returned unchanged (nothing to prefer).
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if len(P) != len(v):
+        raise DataError(f"points and values must have the same length; got {len(P)} and {len(v)}")
+    parts = list(getattr(estimate, "geoms", [estimate]))
+    if estimate.is_empty or not parts:
+        return estimate
+    above = P[v > level]
+    if len(above) == 0:
+        return estimate
+    keep = [g for g in parts if bool(np.any(shapely.contains_xy(g, above[:, 0], above[:, 1])))]
+    if not keep or len(keep) == len(parts):
+        return estimate
+    return shapely.unary_union(keep)
 
 
 @dataclass(frozen=True)

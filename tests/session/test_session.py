@@ -262,3 +262,16 @@ def test_kernel_select_leaves_se_for_matern_52_where_se_rings():
     """A rotated rectangle at 1 % noise: the SE mean rings around the corners; the evidence says so."""
     assert _final_kernel("rectangle", 0.01) == "matern52"
     assert _final_kernel("disk", 0.01) == "se"
+
+
+def test_region_needs_support_drops_only_unsupported_islands():
+    ws, s, log = _played({}, noise=0.1)
+    plain = s.region()
+    s.config = dataclasses.replace(s.config, region_needs_support=True)
+    kept = s.region()
+    assert kept.difference(plain).area < 1e-12  # never adds
+    X, v, h = s.gp.X, s.values_for_level(), s.level()
+    import shapely
+
+    for g in getattr(kept, "geoms", [kept]):  # every kept component holds a measurement above h
+        assert np.any(shapely.contains_xy(g, X[v > h, 0], X[v > h, 1]))

@@ -25,7 +25,14 @@ from palpate.acquisition import (
     make_acquisition,
     parse_acquisition,
 )
-from palpate.boundary import MIN_CONTRAST, BoundaryMetrics, evaluate, implicit_level, region
+from palpate.boundary import (
+    MIN_CONTRAST,
+    BoundaryMetrics,
+    evaluate,
+    implicit_level,
+    region,
+    supported_components,
+)
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError, NumericalFailure
 from palpate.geometry import Shape, Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
@@ -122,6 +129,9 @@ class SessionConfig:
       (the mean swings to -0.8 on a rotated rectangle at 1 % noise, and the implicit
       start of the plateau level then puts every sample inside); the evidence prefers
       Matern 5/2 exactly there (docs/beyond.md). The kernel in use is in ``history``.
+    * ``region_needs_support``: the reported region keeps only the components of
+      ``{mu > h}`` that contain a measurement above ``h`` (the others are the model's
+      extrapolation; :func:`palpate.boundary.supported_components`).
     * ``delta``: the confident sets' level (:mod:`palpate.confidence`).
     * ``confidence_radius``: the confident sets' band and the stopping rule's expected
       misclassified area are taken over the grid points within this many (largest)
@@ -159,6 +169,7 @@ class SessionConfig:
     interior_above: float | None = 0.01
     kernel_select: tuple[str, ...] | None = None
     level_start: str = "clipped"
+    region_needs_support: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.kernel_select, list):
@@ -453,8 +464,16 @@ class Session:
         return self.level_rule(self)
 
     def region(self) -> BaseGeometry:
-        """The current estimate ``{mu > h}`` as shapely polygons."""
-        return region(self.mean_for_level(), self.workspace, self.level())
+        """The current estimate ``{mu > h}`` as shapely polygons.
+
+        With ``region_needs_support``, only its components that contain a measurement
+        above ``h`` (:func:`palpate.boundary.supported_components`).
+        """
+        h = self.level()
+        est = region(self.mean_for_level(), self.workspace, h)
+        if self.config.region_needs_support and self.gp.n:
+            est = supported_components(est, self.gp.X, self.values_for_level(), h)
+        return est
 
     def metrics(self, truth: Shape) -> BoundaryMetrics:
         """Boundary error against a known tumor."""
