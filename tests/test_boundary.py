@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 import shapely
 
-from palpate.boundary import evaluate, implicit_level, region, supported_components, symmetric_difference_percent
+from palpate.boundary import (
+    evaluate,
+    implicit_level,
+    region,
+    supported_components,
+    symmetric_difference_percent,
+)
 from palpate.errors import ConfigError, DataError, NoContrastError
 from palpate.geometry import Shape, Workspace
 

@@ -142,3 +142,22 @@ def test_session_confidence_radius() -> None:
     s = Session(ws, SessionConfig(confidence_radius=2.0))
     assert s.confidence_radius == pytest.approx(2.0 * s.config.hyper.lengthscale)
     assert Session(ws, SessionConfig(confidence_radius=None)).confidence_radius is None
+
+
+def test_sets_confident_under_every_kernel_lie_within_each_models_sets() -> None:
+    spec = TrialSpec(tumor="horseshoe", noise=0.01, seed=7, **get_method("beyond").trial_overrides())
+    ws = thesis_workspace()
+    shape = thesis_tumor("horseshoe", ws)
+    s = Session(ws, spec.session_config())
+    assert s.config.confidence_kernels == ("matern32",)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LevelFallbackWarning)
+        run_session(s, SigmoidTissue(shape, ws, noise=0.01), np.random.default_rng(7))
+    alone = session_confident_sets(s, rng=0, kernels=None)
+    m32 = session_confident_sets(s, rng=0, kernels=("matern32",))
+    assert m32.inside.difference(alone.inside).area < 1e-12
+    assert m32.outside.difference(alone.outside).area < 1e-12
+    assert m32.margin_area_mm2 >= alone.margin_area_mm2
+    assert session_confident_sets(s, rng=0).margin_area_mm2 == pytest.approx(m32.margin_area_mm2)  # the config's
+    with pytest.raises(ConfigError, match="confidence_kernels"):
+        SessionConfig(confidence_kernels=("cubic",))

@@ -40,8 +40,9 @@ the neighbourhood are classified by the estimate. ``radius=None`` keeps the whol
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import shapely
@@ -60,6 +61,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "boundary_neighbourhood",
+    "intersect_confident_sets",
     "expected_misclassified_area",
     "simultaneous_z",
     "ConfidentSets",
@@ -297,6 +299,24 @@ def confident_sets(
     return ConfidentSets(inside, outside, margin, float(z), float(delta), method, mean_w, max_w, float(margin.area) * 1e6)
 
 
+def intersect_confident_sets(sets: Sequence[ConfidentSets], mu: ArrayLike, workspace: Workspace, level: float,
+                              *, spacing: float = 1e-4) -> ConfidentSets:
+    """Sets confident under every model of ``sets``: the intersection of their inside sets
+    and of their outside sets (margin widths measured along ``{mu = level}``, mu (N,))."""
+    if not sets:
+        raise ConfigError("intersect_confident_sets needs at least one ConfidentSets")
+    inside, outside = sets[0].inside, sets[0].outside
+    for c in sets[1:]:
+        inside = inside.intersection(c.inside)
+        outside = outside.intersection(c.outside)
+    both = shapely.unary_union([g for g in (inside, outside) if not g.is_empty]) if not (inside.is_empty and outside.is_empty) else MultiPolygon()
+    margin = workspace.polygon.difference(both) if not both.is_empty else workspace.polygon
+    m = np.asarray(mu, dtype=np.float64)
+    mean_w, max_w = _margin_widths(m, workspace, level, inside, outside, spacing)
+    return ConfidentSets(inside, outside, margin, max(c.z for c in sets), sets[0].delta, sets[0].method, mean_w, max_w,
+                         float(margin.area) * 1e6)
+
+
 def session_confident_sets(
     session: Session,
     *,
@@ -304,6 +324,7 @@ def session_confident_sets(
     method: str = "simultaneous",
     rng: np.random.Generator | int | None = 0,
     radius: float | None | str = "config",
+    kernels: Sequence[str] | None | str = "config",
 ) -> ConfidentSets:
     """Confident sets of a session's current estimate at ``1 - delta`` (config's by default).
 
@@ -312,6 +333,13 @@ def session_confident_sets(
     (``level_std_`` of :class:`palpate.levels.PlateauLevel`). ``radius`` (m) restricts the
     band to the boundary neighbourhood (:func:`boundary_neighbourhood`); ``"config"``
     (default) takes :meth:`Session.confidence_radius`, ``None`` the whole grid.
+
+    ``kernels`` (``"config"``: ``SessionConfig.confidence_kernels``): the same data is also
+    fitted with each of these kernels (exact GP, the session's other hyperparameters) and
+    the sets are intersected (:func:`intersect_confident_sets`), so that they are
+    confident under every model. A smooth kernel chosen for its fit of the edge (SE) is
+    over-confident at 1 % noise: its simultaneous sets were right in 66 of 80 trials
+    where adding Matern 3/2 is right in far more (docs/beyond.md).
     """
     d = session.config.delta if delta is None else delta
     _check_delta(d)
@@ -321,13 +349,35 @@ def session_confident_sets(
     h = session.level()
     s_h = float(getattr(session.level_rule, "level_std_", 0.0) or 0.0)
     r = session.confidence_radius if isinstance(radius, str) and radius == "config" else radius
-    mask = None if r is None else boundary_neighbourhood(mu, session.workspace, h, float(r))
-    if method == "pointwise":
-        z = float(ndtri(1.0 - d))
-    else:
-        z = simultaneous_z(session.exact_gp(), mu, h, delta=d, level_std=s_h, rng=rng, mask=mask)
-    return confident_sets(mu, session.gp.grid_std, session.workspace, h, z=z, delta=d, level_std=s_h, method=method,
-                          mask=mask)
+    ks = session.config.confidence_kernels if isinstance(kernels, str) and kernels == "config" else kernels
+    ws = session.workspace
+
+    def one(gp: Any, m: F64) -> ConfidentSets:
+        mask = None if r is None else boundary_neighbourhood(m, ws, h, float(r))
+        if method == "pointwise":
+            z = float(ndtri(1.0 - d))
+        else:
+            z = simultaneous_z(gp, m, h, delta=d, level_std=s_h, rng=rng, mask=mask)
+        return confident_sets(m, gp.grid_std, ws, h, z=z, delta=d, level_std=s_h, method=method, mask=mask)
+
+    if method == "pointwise" and not ks:
+        return one(session.gp, mu)
+    base = session.exact_gp()
+    out = [one(base, mu)]
+    for k in ks or ():
+        if k == base.hyper.kernel:
+            continue
+        from dataclasses import replace
+
+        from palpate.gp.model import GaussianProcess as _GP
+
+        g = _GP(replace(base.hyper, kernel=k), grid=ws.grid, mean=base.mean_kind, bounds=ws.bounds)
+        g.add(base.X, base.y)
+        mk = g.grid_mean
+        if session.config.bias_aware:
+            mk = mk - (g.grid_trend() - g.beta()[0])
+        out.append(one(g, mk))
+    return out[0] if len(out) == 1 else intersect_confident_sets(out, mu, ws, h)
 
 
 @dataclass(frozen=True)

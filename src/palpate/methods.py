@@ -79,7 +79,7 @@ _BEYOND_M32: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e
                                "extra": {"level": "plateau", "level_start": "implicit"}}
 _BEYOND_ILS: dict[str, Any] = {"algorithm": "evr:2,ils-ucb", "lengthscale": 3.5e-3, "kernel": "se",
                                "extra": {"level": "plateau", "interior_per_batch": 2, "kernel_select": ("se", "matern52"),
-                                         "region_needs_support": True}}
+                                         "region_needs_support": True, "confidence_kernels": ("matern32",)}}
 _BEYOND: dict[str, Any] = {**_BEYOND_ILS, "algorithm": "evr:2,misclassification"}
 
 

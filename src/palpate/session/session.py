@@ -132,7 +132,9 @@ class SessionConfig:
     * ``region_needs_support``: the reported region keeps only the components of
       ``{mu > h}`` that contain a measurement above ``h`` (the others are the model's
       extrapolation; :func:`palpate.boundary.supported_components`).
-    * ``delta``: the confident sets' level (:mod:`palpate.confidence`).
+    * ``delta``: the confident sets' level (:mod:`palpate.confidence`);
+      ``confidence_kernels``: also fit the data with these kernels and report the sets
+      confident under every model (:func:`palpate.confidence.session_confident_sets`).
     * ``confidence_radius``: the confident sets' band and the stopping rule's expected
       misclassified area are taken over the grid points within this many (largest)
       lengthscales of the estimated boundary (``None``: the whole grid; see
@@ -170,10 +172,12 @@ class SessionConfig:
     kernel_select: tuple[str, ...] | None = None
     level_start: str = "clipped"
     region_needs_support: bool = False
+    confidence_kernels: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
-        if isinstance(self.kernel_select, list):
-            object.__setattr__(self, "kernel_select", tuple(self.kernel_select))
+        for name in ("kernel_select", "confidence_kernels"):
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
         try:
             parse_acquisition(self.algorithm, gamma=0.5)  # validates names and schedule syntax
         except ConfigError as exc:
@@ -222,6 +226,12 @@ class SessionConfig:
             bad = [k for k in ks if k not in KERNELS]
             if bad:
                 raise ConfigError(f"kernel_select: unknown kernel(s) {bad}; expected names from {', '.join(KERNELS)}")
+        if self.confidence_kernels is not None:
+            from palpate.gp.kernels import KERNELS
+
+            ck = self.confidence_kernels
+            if not (isinstance(ck, tuple) and all(isinstance(k, str) and k in KERNELS for k in ck)):
+                raise ConfigError(f"confidence_kernels must be None or kernel names from {', '.join(KERNELS)}; got {ck!r}")
         if not (isinstance(self.delta, int | float) and 0.0 < self.delta < 0.5):
             raise ConfigError(f"delta must be in (0, 0.5); got {self.delta!r}")
         if self.level == "known" and self.known_level is None:
