@@ -14,7 +14,9 @@ name                      what it is
                           probability ``Phi(-|mu - h| / sigma)``, with 2 of each batch's 10
                           points in the tumor's interior while the plateau level is poorly
                           determined; the plateau level; 3.5 mm, SE or Matern 5/2 kernel,
-                          whichever has the larger marginal likelihood after each batch.
+                          whichever has the larger marginal likelihood after each batch;
+                          only regions a measurement supports are reported, and the
+                          confident sets hold under that kernel and Matern 3/2 together.
                           Needs no Ymin, Ymax or slope.
 ``beyond-bias``           ``beyond`` with the bias-aware model (linear trend, detrended mean)
 ``beyond-known``          ``beyond`` with the level known (a calibrated probe; 0.5 for the

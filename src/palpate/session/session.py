@@ -118,8 +118,8 @@ class SessionConfig:
       ``sigma * max(mu - h, 0)``, with the same variance-only updates) instead of the
       acquisition, while the plateau level is poorly determined: its fit's standard
       error above ``interior_above`` times the fitted contrast ``high - low``, or no
-      accepted fit (``interior_above=None``: always; only with ``level="plateau"``
-      otherwise). Boundary-seeking samples hug the edge, so the inner plateau is
+      accepted fit. Only with ``level="plateau"``, unless ``interior_above=None``
+      (always, with any level rule). Boundary-seeking samples hug the edge, so the inner plateau is
       extrapolated and the level drifts low at 10 % noise (measured: 0.466 against the
       true 0.5 on the horseshoe); a few interior samples pin it (docs/beyond.md).
     * ``kernel_select``: candidate kernels (e.g. ``("se", "matern52")``); after every
