@@ -24,7 +24,9 @@ def one(tumor, noise, seed, method, bias):
                                                              mask=boundary_neighbourhood(mu, ws, h, 0.5 * s.confidence_radius)) * 1e6,
                            true=s.metrics(shape).error_mm2)}
         for m, r in (("simultaneous", "config"), ("pointwise", "config"), ("simultaneous-grid", None)):
-            cs = session_confident_sets(s, method=m.split("-")[0], rng=seed, radius=r)
+            import os
+            kern = None if os.environ.get("KERNELS") == "none" else "config"
+            cs = session_confident_sets(s, method=m.split("-")[0], rng=seed, radius=r, kernels=kern)
             a, b, ea, eb = cs.check(shape)
             out[m] = dict(inside_ok=bool(a), outside_ok=bool(b), inside_excess=ea, outside_excess=eb, z=cs.z,
                           mean_w=cs.mean_width_mm, max_w=cs.max_width_mm, inside_area=cs.inside.area*1e6)

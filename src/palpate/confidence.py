@@ -364,13 +364,13 @@ def session_confident_sets(
         return one(session.gp, mu)
     base = session.exact_gp()
     out = [one(base, mu)]
+    from dataclasses import replace
+
+    from palpate.gp.model import GaussianProcess as _GP
+
     for k in ks or ():
         if k == base.hyper.kernel:
             continue
-        from dataclasses import replace
-
-        from palpate.gp.model import GaussianProcess as _GP
-
         g = _GP(replace(base.hyper, kernel=k), grid=ws.grid, mean=base.mean_kind, bounds=ws.bounds)
         g.add(base.X, base.y)
         mk = g.grid_mean
