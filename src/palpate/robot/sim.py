@@ -286,14 +286,17 @@ class SimulatedRobot:
         elif f.fault_after is not None and self._n_motion >= f.fault_after:
             self._enter_fault(f.fault_message)
 
-    def _enter_fault(self, message: str) -> None:
-        # Stop wherever the tip is now.
+    def _stop_here(self) -> None:
+        """End any move and hold the setpoint wherever the tip is now."""
         pos = self._commanded_now()
         if self._move is not None:
             self._move.stopped_at = self._t
             self._move = None
         self._sp = pos
         self._sp_time = self._t
+
+    def _enter_fault(self, message: str) -> None:
+        self._stop_here()
         self._state = OperatingState.FAULT
         self._fault_message = message
 
@@ -509,12 +512,7 @@ class SimulatedRobot:
 
     def hold(self) -> None:
         self._log("hold")
-        pos = self._commanded_now()
-        if self._move is not None:
-            self._move.stopped_at = self._t
-            self._move = None
-        self._sp = pos
-        self._sp_time = self._t
+        self._stop_here()
 
     def motion_commands_after(self, t: float) -> list[Command]:
         """Accepted motion commands received at or after time ``t`` (for tests)."""

@@ -11,6 +11,7 @@ into a new session reproduces it exactly.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal, Protocol
 
@@ -35,6 +36,7 @@ from palpate.boundary import (
 )
 from palpate.errors import ConfigError, DataError, GeometryError, NoContrastError, NumericalFailure
 from palpate.geometry import Shape, Workspace, as_points
+from palpate.gp.kernels import KERNELS
 from palpate.gp.model import GaussianProcess, GPHyperparameters, MeanBasis
 from palpate.gp.protocol import GridModel
 from palpate.planning import Batch, Tour, plan_tour, select_batch
@@ -81,6 +83,19 @@ class KnownLevel:
 
     def __call__(self, session: Session) -> float:
         return float(self.value)
+
+
+def _check_kernel_names(name: str, value: object, *, choice: bool) -> None:
+    """``value`` is None or a tuple of distinct kernel names (at least two for a ``choice``)."""
+    if value is None:
+        return
+    if not (isinstance(value, tuple) and len(value) >= (2 if choice else 0) and all(isinstance(k, str) for k in value)
+            and len(set(value)) == len(value)):
+        need = "at least two distinct kernel names" if choice else "a tuple of distinct kernel names"
+        raise ConfigError(f"{name} must be None or {need}; got {value!r}")
+    bad = [k for k in value if k not in KERNELS]
+    if bad:
+        raise ConfigError(f"{name}: unknown kernel(s) {bad}; expected names from {', '.join(KERNELS)}")
 
 
 @dataclass(frozen=True)
@@ -217,21 +232,8 @@ class SessionConfig:
         if self.interior_above is not None and not (isinstance(self.interior_above, int | float)
                                                     and math.isfinite(self.interior_above) and self.interior_above >= 0):
             raise ConfigError(f"interior_above must be None or a fraction >= 0 of the plateau contrast; got {self.interior_above!r}")
-        if self.kernel_select is not None:
-            from palpate.gp.kernels import KERNELS
-
-            ks = self.kernel_select
-            if not (isinstance(ks, tuple) and len(ks) >= 2 and all(isinstance(k, str) for k in ks) and len(set(ks)) == len(ks)):
-                raise ConfigError(f"kernel_select must be None or at least two distinct kernel names; got {ks!r}")
-            bad = [k for k in ks if k not in KERNELS]
-            if bad:
-                raise ConfigError(f"kernel_select: unknown kernel(s) {bad}; expected names from {', '.join(KERNELS)}")
-        if self.confidence_kernels is not None:
-            from palpate.gp.kernels import KERNELS
-
-            ck = self.confidence_kernels
-            if not (isinstance(ck, tuple) and all(isinstance(k, str) and k in KERNELS for k in ck)):
-                raise ConfigError(f"confidence_kernels must be None or kernel names from {', '.join(KERNELS)}; got {ck!r}")
+        _check_kernel_names("kernel_select", self.kernel_select, choice=True)
+        _check_kernel_names("confidence_kernels", self.confidence_kernels, choice=False)
         if not (isinstance(self.delta, int | float) and 0.0 < self.delta < 0.5):
             raise ConfigError(f"delta must be in (0, 0.5); got {self.delta!r}")
         if self.level == "known" and self.known_level is None:
@@ -519,21 +521,7 @@ class Session:
             size = self.config.batch_size
             if self.config.budget is not None:
                 size = min(size, self.config.budget - self.gp.n)
-            score_fn = None
-            if self.config.bias_aware:
-                mfl, scale, a = self.mean_for_level(), self.gp.scale, acq
-                score_fn = lambda _mu, sigma: a(mfl, sigma, level=h, scale=scale)  # noqa: E731
-            k_in = self._interior_count(lvl, acq)
-            if k_in:
-                mfl, scale, a = self.mean_for_level(), self.gp.scale, acq
-                depth = np.maximum(mfl - h, 0.0)
-                calls = [0]
-
-                def score_fn(_mu: F64, sigma: F64) -> F64:
-                    calls[0] += 1
-                    if calls[0] <= k_in:
-                        return sigma * depth
-                    return a(mfl, sigma, level=h, scale=scale)
+            score_fn = self._score_fn(acq, h, self._interior_count(lvl, acq))
             batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
             kind = "adaptive" if self.iteration > 0 else "initial"
         tour: Tour = plan_tour(batch.points, start=s)
@@ -546,6 +534,26 @@ class Session:
         if isinstance(self.acquisition, Schedule):
             return self.acquisition.at(max(self.iteration, 1))
         return self.acquisition
+
+    def _score_fn(self, acq: Acquisition, h: float, k_in: int) -> Callable[[F64, F64], F64] | None:
+        """The greedy batch score when it is not ``acq`` on the GP mean (``None``: it is).
+
+        With ``bias_aware`` the acquisition scores the detrended mean; with ``k_in``
+        interior points the first ``k_in`` picks score ``sigma * max(mu - h, 0)``.
+        """
+        if not (self.config.bias_aware or k_in):
+            return None
+        mfl, scale = self.mean_for_level(), self.gp.scale
+        depth = np.maximum(mfl - h, 0.0)
+        picks = [0]
+
+        def score(_mu: F64, sigma: F64) -> F64:
+            picks[0] += 1
+            if picks[0] <= k_in:
+                return sigma * depth
+            return acq(mfl, sigma, level=h, scale=scale)
+
+        return score
 
     def _select_kernel(self) -> None:
         """Switch to the candidate kernel of largest log marginal likelihood (``kernel_select``)."""
