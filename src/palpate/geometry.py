@@ -269,28 +269,45 @@ class Shape:
     @classmethod
     def from_wkt(cls, text: str, *, name: str = "wkt", scale: float = 1.0) -> Shape:
         """Parse a WKT polygon; ``scale`` converts its units to metres (1e-3 for mm)."""
+        import warnings
+
         try:
-            geom = shapely.from_wkt(text)
+            with warnings.catch_warnings():  # NaN coordinates warn here; they are refused below
+                warnings.simplefilter("ignore", RuntimeWarning)
+                geom = shapely.from_wkt(text)
         except Exception as exc:  # shapely raises GEOSException
             raise GeometryError(f"could not parse WKT {text[:60]!r}...: {exc}") from exc
-        return cls(shapely.affinity.scale(geom, scale, scale, origin=(0, 0)), name)
+        return cls(shapely.affinity.scale(_checked_polygon(geom, name), scale, scale, origin=(0, 0)), name)
 
     @classmethod
     def from_geojson(cls, data: str | dict[str, Any], *, name: str = "geojson", scale: float = 1.0) -> Shape:
         """Parse a GeoJSON Polygon/MultiPolygon, Feature or FeatureCollection (first polygon)."""
-        obj = json.loads(data) if isinstance(data, str) else data
-        if obj.get("type") == "FeatureCollection":
+        try:
+            obj = json.loads(data) if isinstance(data, str) else data
+        except json.JSONDecodeError as exc:
+            raise GeometryError(f"GeoJSON {name!r} is not valid JSON: {exc}") from exc
+        except RecursionError:
+            raise GeometryError(f"GeoJSON {name!r} is nested too deeply") from None
+
+        def kind(o: Any) -> Any:
+            if not isinstance(o, dict):
+                raise GeometryError(f"GeoJSON {name!r}: expected an object with a 'type'; got {type(o).__name__}")
+            return o.get("type")
+
+        if kind(obj) == "FeatureCollection":
             feats = obj.get("features") or []
-            if not feats:
+            if not isinstance(feats, list) or not feats:
                 raise GeometryError("GeoJSON FeatureCollection has no features")
             obj = feats[0]
-        if obj.get("type") == "Feature":
+        if kind(obj) == "Feature":
             obj = obj.get("geometry") or {}
+        if kind(obj) not in ("Polygon", "MultiPolygon"):
+            raise GeometryError(f"GeoJSON {name!r}: a tumor is a Polygon or MultiPolygon; got {obj.get('type')!r}")
         try:
             geom = shapely.geometry.shape(obj)
         except Exception as exc:
             raise GeometryError(f"could not read GeoJSON geometry: {exc}") from exc
-        return cls(shapely.affinity.scale(geom, scale, scale, origin=(0, 0)), name)
+        return cls(shapely.affinity.scale(_checked_polygon(geom, name), scale, scale, origin=(0, 0)), name)
 
     @classmethod
     def from_mask_image(
@@ -313,15 +330,17 @@ class Shape:
         from PIL import Image, UnidentifiedImageError
 
         p = Path(path)
+        mask_image_size(p)  # the file and its pixel count, before any pixel is decoded
         try:
             with Image.open(p) as im:
-                rgb = np.asarray(im.convert("RGB"), dtype=np.float64)
-        except (OSError, UnidentifiedImageError) as exc:
+                rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
+        except (OSError, UnidentifiedImageError, Image.DecompressionBombError, SyntaxError, ValueError) as exc:
             raise GeometryError(f"could not read mask image {str(p)!r}: {exc}") from exc
         if colour is None:
-            mask = (rgb.max(axis=2) - rgb.min(axis=2)) > tolerance
+            mask = (rgb.max(axis=2).astype(np.int16) - rgb.min(axis=2)) > tolerance
         else:
-            mask = np.linalg.norm(rgb - np.asarray(colour, dtype=np.float64), axis=2) < tolerance
+            diff = rgb.astype(np.float32) - np.asarray(colour, dtype=np.float32)
+            mask = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)) < tolerance
         if not mask.any():
             raise GeometryError(f"no tumor pixels found in {str(p)!r} (colour={colour}, tolerance={tolerance})")
         geom = _mask_to_polygon(mask, workspace)
@@ -367,6 +386,49 @@ class Shape:
 
     def to_wkt(self) -> str:
         return str(shapely.to_wkt(self.geometry, rounding_precision=9))
+
+
+def mask_image_size(path: str | Path) -> tuple[int, int]:
+    """Width and height (pixels) of a mask image, from its header only; refuses a file
+    that is not regular or too large, and an image whose pixels would not fit the memory
+    budget (palpate.limits), before any pixel is decoded."""
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    from palpate.limits import BYTES_PER_PIXEL, check_file, check_image_pixels, memory_budget, mib
+
+    p = Path(path)
+    check_file(p, "image", what="mask image")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(p) as im:
+                w_px, h_px = im.size
+    except Image.DecompressionBombError as exc:
+        most = memory_budget() // BYTES_PER_PIXEL
+        raise GeometryError(f"mask image {str(p)!r} has over {2 * (Image.MAX_IMAGE_PIXELS or 0) / 1e6:.0f} Mpx "
+                            f"(refused as a decompression bomb); at most {most / 1e6:.1f} Mpx fit the "
+                            f"{mib(memory_budget())} memory budget") from exc
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as exc:
+        raise GeometryError(f"could not read mask image {str(p)!r}: {exc}") from exc
+    check_image_pixels(w_px, h_px, path=p)
+    return int(w_px), int(h_px)
+
+
+def _checked_polygon(geom: BaseGeometry, name: str) -> BaseGeometry:
+    """``geom`` read from a user's file, refused unless it is a valid polygon with finite
+    coordinates (a self-intersecting ring is an error, never repaired to another area)."""
+    if not isinstance(geom, Polygon | MultiPolygon):
+        raise GeometryError(f"tumor {name!r} must be a Polygon or MultiPolygon; got {geom.geom_type}")
+    if not np.isfinite(shapely.get_coordinates(geom)).all():
+        raise GeometryError(f"tumor {name!r} has a coordinate that is NaN or infinite")
+    if geom.is_empty:
+        raise GeometryError(f"tumor {name!r} is empty")
+    if not geom.is_valid:
+        raise GeometryError(f"tumor {name!r} is not a valid polygon ({shapely.is_valid_reason(geom)}); "
+                            "fix the outline (palpate does not repair it to another area)")
+    return geom
 
 
 def _mask_to_polygon(mask: NDArray[np.bool_], workspace: Workspace) -> BaseGeometry:

@@ -10,7 +10,7 @@ from typing import Any
 import click
 
 from palpate.cli.main import PalpateGroup
-from palpate.cli.options import Quantity, json_option, seed_option
+from palpate.cli.options import NOISE, json_option, seed_option
 
 __all__ = ["bench"]
 
@@ -41,8 +41,7 @@ def _report(results: list[Any], *, as_json: bool, output: Path | None, lines_pri
               show_default=True, help="Which cases to run (repeat).")
 @click.option("--tumor", default="horseshoe", show_default=True, type=click.Choice(["disk", "horseshoe"]),
               help="The physical phantom's tumor.")
-@click.option("--noise", default=0.01, show_default=True,
-              type=Quantity("(fraction of the stiffness range)", min=0, metavar="FRACTION"),
+@click.option("--noise", default=0.01, show_default=True, type=NOISE,
               help="Noise std of the raster, a fraction of the stiffness range.")
 @seed_option("Seed of the samples and the noise (an integer >= 0).")
 @click.option("--live-max", default=5000, show_default=True, type=click.IntRange(600),

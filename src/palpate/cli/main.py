@@ -12,6 +12,7 @@ numpy, matplotlib, dask and the numeric subpackages inside the command bodies, s
 
 from __future__ import annotations
 
+import csv
 import errno
 import importlib
 import json
@@ -24,6 +25,7 @@ from typing import Any
 import click
 
 from palpate.errors import PalpateError
+from palpate.limits import DEFAULT_MEMORY_BUDGET_MB, MEMORY_BUDGET_ENV
 
 __all__ = ["main", "PalpateGroup", "PalpateCommand", "UsageFailure", "user_errors", "EXIT_BAD_INPUT"]
 
@@ -66,8 +68,10 @@ def user_errors() -> Iterator[None]:
         raise UsageFailure(one_line(str(exc))) from exc
     except UnicodeError as exc:
         raise UsageFailure(f"cannot decode the file as text: {one_line(str(exc))}") from exc
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError, csv.Error) as exc:
         raise UsageFailure(f"cannot parse the file: {one_line(str(exc))}") from exc
+    except RecursionError as exc:
+        raise UsageFailure("cannot parse the input: it is nested too deeply") from exc
     except OSError as exc:
         if exc.errno == errno.EPIPE:
             raise
@@ -138,8 +142,24 @@ COMMANDS: dict[str, str] = {
 }
 
 
+def _set_budget(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """``--memory-budget-mb``: the budget of palpate.limits for this command (via its environment variable)."""
+    if value is None:
+        return None
+    import math
+    import os
+
+    if not (math.isfinite(value) and 16 <= value <= 1 << 20):
+        raise click.BadParameter(f"must be a number of MiB in 16..{1 << 20}; got {value:g}", ctx=ctx, param=param)
+    os.environ[MEMORY_BUDGET_ENV] = f"{value:g}"
+    return value
+
+
 @click.group(cls=PalpateGroup, lazy=COMMANDS, epilog=EPILOG)
 @click.version_option(package_name="palpate", help="Show the version and exit.")
+@click.option("--memory-budget-mb", type=float, default=None, expose_value=False,
+              is_eager=True, callback=_set_budget, metavar="MIB",
+              help=f"Memory budget of every size check, MiB (default ${MEMORY_BUDGET_ENV} or {DEFAULT_MEMORY_BUDGET_MB}).")
 def main() -> None:
     """palpate: autonomous robotic palpation and tumor-boundary localization.
 

@@ -25,10 +25,10 @@ from typing import Any
 import click
 
 __all__ = [
-    "DEFAULT_OUT", "FIGURE_SUFFIXES", "KERNELS", "SET_EXAMPLE", "Quantity", "mm",
-    "json_option", "set_option", "figure_option", "out_dir_option", "seed_option", "jobs_option",
+    "DEFAULT_OUT", "FIGURE_SUFFIXES", "KERNELS", "SET_EXAMPLE", "Quantity", "NOISE", "BIAS", "mm",
+    "json_option", "set_option", "figure_option", "plot_extra_missing", "out_dir_option", "seed_option", "jobs_option",
     "tumor_options", "workspace_options", "noise_options", "method_options", "run_options",
-    "session_options", "SESSION_OPTION_NAMES",
+    "session_options", "SESSION_OPTION_NAMES", "check_session_size",
     "method_session_config", "protocol_config", "trial_spec", "confidence_defaults", "run_spec", "check_methods",
     "template_config",
     "console", "progress", "limit_blas", "count_fallbacks", "FallbackCount",
@@ -75,6 +75,11 @@ class Quantity(click.ParamType):
         return f"Quantity({self.unit!r})"
 
 
+#: ``--noise`` and ``--bias``: fractions of the stiffness range, within palpate.limits.MAX_RANGE_FRACTION.
+NOISE = Quantity("(fraction of the stiffness range)", min=0, max=100.0, metavar="FRACTION")
+BIAS = Quantity("(fraction of the stiffness range)", min=-100.0, max=100.0, metavar="FRACTION")
+
+
 def mm(value_mm: float) -> float:
     """Millimetres (or mm/s) from the command line to metres (m/s), after validation."""
     return float(value_mm) * 1e-3
@@ -104,9 +109,33 @@ def set_option() -> Decorator:
     )
 
 
+def plot_extra_missing() -> str | None:
+    """None when the ``[plot]`` extra (matplotlib) can be imported, else the one-line reason
+    (checked without importing matplotlib)."""
+    import importlib.util
+    import sys
+
+    if "matplotlib" in sys.modules:
+        return None if sys.modules["matplotlib"] is not None else "matplotlib cannot be imported"
+    try:
+        found = importlib.util.find_spec("matplotlib") is not None
+    except (ImportError, ValueError):
+        found = False
+    return None if found else "matplotlib is not installed"
+
+
 def _check_figure(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
-    if value is not None and value.suffix.lower() not in FIGURE_SUFFIXES:
+    """``--figure``: its suffix, its directory and the [plot] extra, before anything runs."""
+    if value is None:
+        return None
+    if value.suffix.lower() not in FIGURE_SUFFIXES:
         raise click.BadParameter(f"must end in {', '.join(FIGURE_SUFFIXES)}; got {str(value)!r}", ctx=ctx, param=param)
+    if not value.resolve().parent.is_dir():
+        raise click.BadParameter(f"the directory of {str(value)!r} does not exist (it is not created)", ctx=ctx, param=param)
+    missing = plot_extra_missing()
+    if missing:
+        raise click.BadParameter(f"a figure needs the [plot] extra ({missing}): pip install 'palpate[plot]'",
+                                 ctx=ctx, param=param)
     return value
 
 
@@ -162,11 +191,9 @@ def workspace_options(*, width: float | None = None, height: float | None = None
 def noise_options(*, noise: float = 0.01, bias: float = 0.0) -> Decorator:
     """``--noise`` and ``--bias`` of the simulated tissue (fractions of the range)."""
     return _compose(
-        click.option("--noise", default=noise, show_default=True,
-                     type=Quantity("(fraction of the stiffness range)", min=0, metavar="FRACTION"),
+        click.option("--noise", default=noise, show_default=True, type=NOISE,
                      help="Measurement noise std, a fraction of the stiffness range (thesis eq. 3.4)."),
-        click.option("--bias", default=bias, show_default=True,
-                     type=Quantity("(fraction of the stiffness range)", metavar="FRACTION"),
+        click.option("--bias", default=bias, show_default=True, type=BIAS,
                      help="Linear bias constant beta, a fraction of the stiffness range (thesis eq. 3.4)."),
     )
 
@@ -237,6 +264,60 @@ SESSION_OPTION_NAMES = (
     "--gamma", "--alpha", "--lengthscale", "--kernel", "--noise", "--bias", "--seed", "--iterations",
     "--batch-size", "--n-initial", "--set",
 )
+
+
+# --- sizes checked against the memory budget before anything is allocated -----------------
+def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_size: int, iterations: int,
+                       budget: int | None, sliding: bool, width_m: float = 0.0, height_m: float = 0.0,
+                       spacing_m: float | None = None) -> None:
+    """Refuse a session whose candidate grid, samples, tours or sliding samples would not
+    fit the memory budget (palpate.limits), naming the option to change; a one-line
+    :class:`click.BadParameter` before any session, file or array exists.
+
+    ``sliding``: the session slides between the batch points sampling every ``spacing_m``
+    metres over a ``width_m`` x ``height_m`` workspace (the durable runner: the scalable
+    GP beyond 500 samples); otherwise it measures the batch points only (the exact GP).
+    """
+    from palpate.errors import ConfigError
+    from palpate.gp.factory import EXACT_MAX
+    from palpate.limits import (
+        BYTES_PER_CANDIDATE,
+        BYTES_PER_SIM_CANDIDATE,
+        require_budget,
+        session_bytes,
+    )
+
+    tour = max(n_initial, batch_size)
+    per_batch = batch_size
+    slide = 0
+    if sliding and spacing_m:
+        diag = math.hypot(width_m, height_m)
+        slide = int(min((tour + 1) * diag / spacing_m, 1e15))
+        per_batch = batch_size * (1 + 8e-3 / spacing_m)
+    n = n_initial + iterations * per_batch
+    if budget is not None:
+        n = min(n, budget)
+    n = int(min(n, 1e12))
+    exact = n <= EXACT_MAX if sliding else True
+    per_candidate = BYTES_PER_CANDIDATE if sliding else BYTES_PER_SIM_CANDIDATE
+
+    def need(**kw: Any) -> int:
+        args = {"n_grid": n_grid, "n_samples": n, "largest_tour": tour, "exact_gp": exact, "slide_samples": slide,
+                "per_candidate": per_candidate, **kw}
+        return session_bytes(**args)
+
+    checks = [
+        ("--grid", f"{grid_text} ({n_grid:,} candidate points)", need(n_samples=0, largest_tour=0, slide_samples=0)),
+        ("--n-initial" if n_initial >= batch_size else "--batch-size",
+         f"a tour of {tour:,} points", need(n_grid=0, n_samples=0, slide_samples=0)),
+        ("--spacing-mm", f"{slide:,} samples along one tour", need(n_grid=0, n_samples=0, largest_tour=0)),
+        ("--iterations", f"{n:,} samples on {n_grid:,} candidates", need()),
+    ]
+    for option, what, nbytes in checks:
+        try:
+            require_budget(nbytes, what)
+        except ConfigError as exc:
+            raise click.BadParameter(str(exc), param_hint=f"'{option}'") from exc
 
 
 # --- the one place each configuration is built --------------------------------------------

@@ -129,6 +129,12 @@ def characterize_cmd(
         click.echo(json.dumps(out, indent=2, default=float))
 
 
+def _check_output_dir(path: str | None, option: str) -> None:
+    """Refuse an output file whose directory does not exist (never created), before any work."""
+    if path is not None and not Path(path).resolve().parent.is_dir():
+        raise click.BadParameter(f"the directory of {path!r} does not exist (it is not created)", param_hint=f"'{option}'")
+
+
 def _print_sweeps(console: Any, rep: Any, factor: float, assumed: bool) -> None:
     from rich.table import Table
 
@@ -224,6 +230,7 @@ def stream_cmd(
     from palpate.probe.recording import RecordingWriter
     from palpate.probe.urls import open_probe
 
+    _check_output_dir(record, "--record")
     opts: dict[str, Any] = {}
     if calibration is not None:
         opts["calibration"] = Calibration.load(calibration)
@@ -288,18 +295,13 @@ def calibrate_cmd(points: str, output: str, degree: int, max_rms_um: float, uplo
     position_m: known tip deflection from the reference stage (metres); counts: unwrapped
     counts averaged while held there.
     """
-    import numpy as np
+    from palpate.probe.calibration import fit_calibration, read_calibration_points
 
-    from palpate.errors import DataError
-    from palpate.probe.calibration import fit_calibration
-
-    a = np.genfromtxt(points, delimiter=",", names=True)
-    names = a.dtype.names or ()
-    if "position_m" not in names or "counts" not in names:
-        raise DataError(f"{points}: need columns position_m,counts, got {names}")
+    _check_output_dir(output, "--output")
+    position_m, counts = read_calibration_points(points)
     cal = fit_calibration(
-        a["position_m"],
-        a["counts"],
+        position_m,
+        counts,
         degree=degree,
         max_rms_m=max_rms_um * 1e-6,
         note=f"from {points}",

@@ -17,6 +17,7 @@ import click
 from palpate.cli.main import PalpateGroup
 from palpate.cli.options import (
     Quantity,
+    check_session_size,
     json_option,
     method_session_config,
     mm,
@@ -138,6 +139,10 @@ def run_cmd(
     base = protocol_config(gamma=gamma, alpha=alpha, iterations=iterations, batch_size=batch_size, n_initial=n_initial,
                            base=physical_session_config(noise=noise, seed=seed))
     config = method_session_config(**method, base=base, overrides=overrides)
+    check_session_size(n_grid=grid * grid, grid_text=f"--grid {grid}", n_initial=config.n_initial,
+                       batch_size=config.batch_size, iterations=config.iterations, budget=config.stop.budget,
+                       sliding=protocol == "adaptive", width_m=mm(width_mm), height_m=mm(height_mm),
+                       spacing_m=mm(spacing_mm))
     spec = run_spec(config, seed=seed, protocol=protocol, width=mm(width_mm), height=mm(height_mm), nx=grid, ny=grid,
                     tissue=tissue, robot={"url": robot, "position_error": mm(position_error_mm), "seed": seed},
                     probe={"seed": seed}, depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))

@@ -11,6 +11,7 @@ import click
 
 from palpate.cli.main import PalpateCommand
 from palpate.cli.options import (
+    check_session_size,
     confidence_defaults,
     console,
     count_fallbacks,
@@ -19,6 +20,7 @@ from palpate.cli.options import (
     limit_blas,
     method_session_config,
     out_dir_option,
+    plot_extra_missing,
     progress,
     protocol_config,
     seed_option,
@@ -43,11 +45,14 @@ def demo(out_dir: Path, seed: int, as_json: bool, method: str) -> None:
     and their margin, and writes a figure of the stiffness mean with the samples, the
     estimated, confident and true boundaries, and the sigma map.
     """
+    no_plot = plot_extra_missing()
     _run_and_report(
         tumor_arg="horseshoe", width_mm=None, height_mm=None, units="mm", method=method, algorithm=None, noise=0.01, bias=0.0,
         seed=seed, iterations=10, batch_size=10, n_initial=5, gamma=0.5, alpha=0.5, lengthscale=None, kernel=None,
-        figure=out_dir / "demo.png", as_json=as_json, title="palpate demo",
+        figure=None if no_plot else out_dir / "demo.png", as_json=as_json, title="palpate demo",
     )
+    if no_plot:
+        click.echo(f"no figure drawn: it needs the [plot] extra ({no_plot}): pip install 'palpate[plot]'", err=True)
 
 
 @click.command(cls=PalpateCommand)
@@ -106,6 +111,9 @@ def _run_and_report(
                                    kernel=kernel, base=base, overrides=overrides)
     spec = trial_spec(tumor=shape.name, noise=noise, bias=bias, seed=seed, config=config, method=method)
     config = spec.config
+    check_session_size(n_grid=len(workspace.grid), grid_text=f"a {workspace.nx} x {workspace.ny} grid",
+                       n_initial=config.n_initial, batch_size=config.batch_size, iterations=config.iterations,
+                       budget=config.stop.budget, sliding=False)
     algorithm = config.algorithm
     confidence = confidence_defaults(method)
     history: list[dict[str, Any]] = []
@@ -192,7 +200,7 @@ def _json_default(o: Any) -> Any:
 
 def resolve_tumor(arg: str, width_mm: float | None, height_mm: float | None, units: str) -> tuple[Any, Any]:
     """Workspace and tumor Shape from a thesis name or a file (WKT, GeoJSON, mask image)."""
-    from palpate.errors import ConfigError, GeometryError
+    from palpate.errors import ConfigError
     from palpate.geometry import Shape, Workspace
     from palpate.tissue.phantoms import PHANTOMS, phantom
 
@@ -201,18 +209,15 @@ def resolve_tumor(arg: str, width_mm: float | None, height_mm: float | None, uni
     if arg in names:
         ws = Workspace((width_mm or 50.0) * 1e-3, (height_mm or 25.0) * 1e-3)
         return ws, phantom(arg, ws)
+    from palpate.geometry import mask_image_size
+    from palpate.limits import read_text
+
     p = Path(arg)
     if not p.exists():
         raise ConfigError(f"--tumor must be one of {', '.join(names)} or an existing file (WKT, GeoJSON, PNG mask); got {arg!r}")
     suffix = p.suffix.lower()
     if suffix in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
-        from PIL import Image, UnidentifiedImageError
-
-        try:
-            with Image.open(p) as im:
-                w_px, h_px = im.size
-        except (OSError, UnidentifiedImageError) as exc:
-            raise GeometryError(f"could not read mask image {str(p)!r}: {exc}") from exc
+        w_px, h_px = mask_image_size(p)
         long_side = 50.0
         if width_mm is None and height_mm is None:
             width_mm = long_side * w_px / max(w_px, h_px)
@@ -224,7 +229,7 @@ def resolve_tumor(arg: str, width_mm: float | None, height_mm: float | None, uni
             height_mm = width_mm * h_px / w_px
         ws = Workspace(width_mm * 1e-3, height_mm * 1e-3)
         return ws, Shape.from_mask_image(p, ws)
-    text = p.read_text()
+    text = read_text(p, "shape", what="tumor shape file (WKT or GeoJSON)")
     shape = Shape.from_geojson(text, name=p.stem, scale=scale) if suffix in (".json", ".geojson") else Shape.from_wkt(text, name=p.stem, scale=scale)
     if width_mm is None or height_mm is None:
         x0, y0, x1, y1 = shape.geometry.bounds

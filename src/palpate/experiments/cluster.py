@@ -48,17 +48,27 @@ def specs_from_config(config: dict[str, Any]) -> list[TrialSpec]:
 
     if not isinstance(config, dict):
         raise ConfigError(f"a sweep configuration is a table/object; got {type(config).__name__}")
+    from palpate.limits import check_trials
+
     allowed = {"trials", "base", "grid", "repeats", "seed"}
     unknown = set(config) - allowed
     if unknown:
         raise ConfigError(f"unknown sweep key(s) {', '.join(sorted(unknown))}; expected some of {', '.join(sorted(allowed))}")
+    if not ({"trials", "base", "grid", "repeats"} & set(config)):
+        raise ConfigError("an empty sweep configuration: give 'trials' (a list of trial tables) or 'base' and 'grid'")
     if "trials" in config:
         if set(config) - {"trials"}:
             raise ConfigError("a sweep gives either 'trials' (an explicit list) or 'base'/'grid'/'repeats'/'seed', not both")
         trials = config["trials"]
         if not isinstance(trials, list) or not trials:
             raise ConfigError("'trials' must be a non-empty list of trial tables")
+        check_trials(len(trials), "the sweep")
+        if not all(isinstance(t, dict) for t in trials):
+            raise ConfigError("every entry of 'trials' must be a table of trial fields")
         return [spec_from_dict(dict(t)) for t in trials]
+    for key in ("base", "grid"):
+        if not isinstance(config.get(key, {}), dict):
+            raise ConfigError(f"'{key}' must be a table of trial fields; got {type(config[key]).__name__}")
     base = dict(config.get("base", {}))
     grid = dict(config.get("grid", {}))
     repeats = config.get("repeats", 1)
@@ -72,6 +82,10 @@ def specs_from_config(config: dict[str, Any]) -> list[TrialSpec]:
     for k, v in grid.items():
         if not isinstance(v, list) or not v:
             raise ConfigError(f"grid.{k} must be a non-empty list of values; got {v!r}")
+    n_trials = repeats
+    for v in grid.values():
+        n_trials *= len(v)
+    check_trials(n_trials, f"the sweep ({' x '.join(str(len(v)) for v in grid.values()) or '1'} combinations x {repeats} repeats)")
     spec_from_dict(base)  # validates the shared fields once
     keys = list(grid)
     out = []
@@ -86,8 +100,10 @@ def load_sweep_config(path: str | Path) -> list[TrialSpec]:
     """Read a sweep configuration from JSON (``.json``) or TOML (``.toml``); see
     :func:`specs_from_config`."""
     p = Path(path)
+    from palpate.limits import read_text
+
     try:
-        text = p.read_text()
+        text = read_text(p, "config", what="sweep configuration")
     except OSError as exc:
         raise ConfigError(f"could not read sweep configuration {str(p)!r}: {exc}") from exc
     try:
@@ -99,6 +115,8 @@ def load_sweep_config(path: str | Path) -> list[TrialSpec]:
             data = json.loads(text)
     except (ValueError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{p}: not valid {'TOML' if p.suffix.lower() == '.toml' else 'JSON'}: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(f"{p}: nested too deeply to be a sweep configuration") from None
     if isinstance(data, list):
         data = {"trials": data}
     return specs_from_config(data)

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from palpate.errors import CalibrationError, DataError
 from palpate.probe.spec import POLE_PAIR_M, SEGMENT_COUNTS, SEGMENT_M
 
-__all__ = ["Calibration", "fit_calibration", "FORMAT", "VERSION"]
+__all__ = ["Calibration", "fit_calibration", "read_calibration_points", "FORMAT", "VERSION"]
 
 #: ``format`` field of a calibration file.
 FORMAT = "palpate.probe.calibration"
@@ -153,7 +153,7 @@ class Calibration:
                 n_points=int(d.get("n_points", 0)),
                 note=str(d.get("note", "")),
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             if isinstance(exc, CalibrationError):
                 raise
             raise CalibrationError(f"malformed calibration file: {exc!r}") from exc
@@ -165,11 +165,57 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
         """Read a file written by :meth:`save`."""
+        from palpate.limits import read_text
+
+        text = read_text(path, "calibration", what="calibration file")
         try:
-            d = json.loads(Path(path).read_text(encoding="utf-8"))
+            d = json.loads(text)
         except json.JSONDecodeError as exc:
             raise CalibrationError(f"{path}: not JSON ({exc})") from exc
-        return cls.from_dict(d)
+        except RecursionError:
+            raise CalibrationError(f"{path}: JSON nested too deeply; not a palpate probe calibration") from None
+        try:
+            return cls.from_dict(d)
+        except CalibrationError as exc:
+            raise CalibrationError(f"{path}: {exc}") from exc
+
+
+def read_calibration_points(path: str | Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``position_m`` (n,) metres and ``counts`` (n,) of a calibration-points CSV with the
+    columns ``position_m,counts`` (more columns allowed; ``#`` lines skipped), read within
+    the limits of :mod:`palpate.limits`. Raises :class:`DataError` naming the file and line."""
+    import csv
+
+    from palpate.limits import check_csv_rows, read_text
+
+    lines = read_text(path, "points", what="calibration-points file").splitlines()
+    check_csv_rows(len(lines), path=path)
+    header: list[str] | None = None
+    pos: list[float] = []
+    cnt: list[float] = []
+    try:
+        for lineno, row in enumerate(csv.reader(lines), start=1):
+            if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+                continue
+            if header is None:
+                header = [h.strip() for h in row]
+                if "position_m" not in header or "counts" not in header:
+                    raise DataError(f"{path} line {lineno}: need columns position_m,counts; got {','.join(header)[:120]!r}")
+                i, j = header.index("position_m"), header.index("counts")
+                continue
+            try:
+                x, c = float(row[i]), float(row[j])
+            except (ValueError, IndexError) as exc:
+                raise DataError(f"{path} line {lineno}: {exc}") from exc
+            if not (math.isfinite(x) and math.isfinite(c)):
+                raise DataError(f"{path} line {lineno}: position_m and counts must be finite; got {row[i]!r}, {row[j]!r}")
+            pos.append(x)
+            cnt.append(c)
+    except csv.Error as exc:
+        raise DataError(f"{path}: not a readable CSV ({exc})") from exc
+    if header is None:
+        raise DataError(f"{path}: empty, no header row (expected position_m,counts)")
+    return np.asarray(pos, dtype=np.float64), np.asarray(cnt, dtype=np.float64)
 
 
 def _or_none(v: float) -> float | None:

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from palpate.errors import DataError
+from palpate.limits import check_csv_rows, check_file, read_text
 from palpate.probe.device import Readings
 
 __all__ = [
@@ -121,8 +122,8 @@ class Recording:
 
 def _header_and_rows(path: Path) -> tuple[dict[str, str], list[str], list[list[str]]]:
     meta: dict[str, str] = {}
-    with path.open("r", encoding="utf-8", newline="") as fh:
-        lines = fh.read().splitlines()
+    lines = read_text(path, "recording", what="probe recording").splitlines()
+    check_csv_rows(len(lines), path=path)
     body = []
     for line in lines:
         if line.startswith("#"):
@@ -133,9 +134,12 @@ def _header_and_rows(path: Path) -> tuple[dict[str, str], list[str], list[list[s
             body.append(line)
     if not body:
         raise DataError(f"{path}: no header row")
-    reader = csv.reader(body)
-    header = [h.strip() for h in next(reader)]
-    return meta, header, list(reader)
+    try:
+        reader = csv.reader(body)
+        header = [h.strip() for h in next(reader)]
+        return meta, header, list(reader)
+    except csv.Error as exc:
+        raise DataError(f"{path}: not a readable CSV ({exc})") from exc
 
 
 def _to_array(path: Path, header: list[str], rows: list[list[str]]) -> NDArray[np.float64]:
@@ -189,10 +193,26 @@ class DvrkSweep:
 
 
 def is_dvrk_sweep(path: str | Path) -> bool:
-    """True if the file's first line is the dVRK sweep header."""
-    with Path(path).open("r", encoding="utf-8") as fh:
-        first = fh.readline().strip()
-    return tuple(h.strip() for h in first.split(",")) == DVRK_COLUMNS
+    """True if the file's first line is the dVRK sweep header (comma, ``;`` or tab separated)."""
+    check_file(path, "recording", what="recording")
+    with Path(path).open("rb") as fh:
+        head = fh.read(4096)
+    first = head.decode("utf-8", errors="replace").lstrip("\ufeff").splitlines()[:1]
+    if not first:
+        return False
+    line = first[0].strip()
+    sep = _separator(line)
+    return tuple(h.strip() for h in line.split(sep)) == DVRK_COLUMNS
+
+
+def _separator(header: str) -> str:
+    """The field separator of a CSV header line: ``,`` unless the line has none and holds
+    ``;`` or a tab (as spreadsheets in many locales write)."""
+    if "," not in header:
+        for sep in (";", "\t"):
+            if sep in header:
+                return sep
+    return ","
 
 
 #: Fewest samples a dVRK sweep file may hold.
@@ -208,36 +228,21 @@ def read_dvrk_sweep(path: str | Path) -> DvrkSweep:
     allowed); every row has a finite number in each; at least :data:`DVRK_MIN_ROWS`
     rows; positions in metres (no coordinate beyond 2 m); ``r11..r33`` rotation
     matrices. Raises :class:`~palpate.errors.DataError` naming the file and the line
-    (blank lines and ``#`` comments are skipped).
+    (blank lines and ``#`` comments are skipped). The file is read within the limits of
+    :mod:`palpate.limits` (size, rows); a UTF-8 byte-order mark is dropped, and a header
+    without commas that holds ``;`` or tabs sets that separator.
     """
     p = Path(path)
+    text = read_text(p, "recording", what="dVRK sweep")
+    lines = text.splitlines()
+    check_csv_rows(len(lines), path=p)
+    first = next((ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")), "")
+    sep = _separator(first)
+    del text
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"cannot read dVRK sweep {str(p)!r}: {exc}") from exc
-    header: list[str] | None = None
-    idx: list[int] = []
-    data: list[list[float]] = []
-    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
-        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
-            continue
-        if header is None:
-            header = [h.strip() for h in row]
-            missing = [c for c in DVRK_COLUMNS if c not in header]
-            if missing:
-                raise DataError(
-                    f"{p} line {lineno}: not a dVRK sweep, missing columns {missing}; expected {','.join(DVRK_COLUMNS)}"
-                )
-            idx = [header.index(c) for c in DVRK_COLUMNS]
-            continue
-        try:
-            vals = [float(row[i]) for i in idx]
-        except (ValueError, IndexError) as exc:
-            raise DataError(f"{p} line {lineno} (data row {len(data) + 1}): {exc}") from exc
-        if not all(math.isfinite(v) for v in vals):
-            bad = [c for c, v in zip(DVRK_COLUMNS, vals, strict=True) if not math.isfinite(v)]
-            raise DataError(f"{p} line {lineno} (data row {len(data) + 1}): value not finite in {', '.join(bad)}")
-        data.append(vals)
+        header, data = _sweep_data(p, lines, sep)
+    except csv.Error as exc:
+        raise DataError(f"{p}: not a readable CSV ({exc}); a dVRK sweep holds numbers only") from exc
     if header is None:
         raise DataError(f"{p}: empty, no header row")
     if len(data) < DVRK_MIN_ROWS:
@@ -250,3 +255,33 @@ def read_dvrk_sweep(path: str | Path) -> DvrkSweep:
     if not math.isclose(float(np.median(np.abs(np.linalg.det(rot)))), 1.0, abs_tol=0.05):
         raise DataError(f"{p}: r11..r33 are not rotation matrices (|det| far from 1)")
     return DvrkSweep(a[:, 0].copy(), a[:, 1:4].copy(), rot, str(p))
+
+
+def _sweep_data(p: Path, lines: list[str], sep: str) -> tuple[list[str] | None, list[list[float]]]:
+    """The header and the checked numeric rows of a dVRK sweep's ``lines``."""
+    header: list[str] | None = None
+    idx: list[int] = []
+    data: list[list[float]] = []
+    for lineno, row in enumerate(csv.reader(lines, delimiter=sep), start=1):
+        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+            continue
+        if header is None:
+            header = [h.strip() for h in row]
+            missing = [c for c in DVRK_COLUMNS if c not in header]
+            if missing:
+                seen = f" (fields separated by {sep!r})" if sep != "," else ""
+                raise DataError(
+                    f"{p} line {lineno}: not a dVRK sweep, missing columns {missing}{seen}; "
+                    f"expected {','.join(DVRK_COLUMNS)}"
+                )
+            idx = [header.index(c) for c in DVRK_COLUMNS]
+            continue
+        try:
+            vals = [float(row[i]) for i in idx]
+        except (ValueError, IndexError) as exc:
+            raise DataError(f"{p} line {lineno} (data row {len(data) + 1}): {exc}") from exc
+        if not all(math.isfinite(v) for v in vals):
+            bad = [c for c, v in zip(DVRK_COLUMNS, vals, strict=True) if not math.isfinite(v)]
+            raise DataError(f"{p} line {lineno} (data row {len(data) + 1}): value not finite in {', '.join(bad)}")
+        data.append(vals)
+    return header, data

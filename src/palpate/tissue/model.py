@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from palpate.errors import ConfigError
 from palpate.geometry import Shape, Workspace, as_points
+from palpate.limits import MAX_RANGE_FRACTION
 
 __all__ = ["Tissue", "SigmoidTissue"]
 
@@ -66,6 +67,10 @@ class SigmoidTissue:
             raise ConfigError(f"SigmoidTissue.slope must be > 0 (1/m); got {self.slope}")
         if self.noise < 0:
             raise ConfigError(f"SigmoidTissue.noise is a standard deviation as a fraction of the range and must be >= 0; got {self.noise}")
+        for name in ("noise", "bias"):
+            if abs(getattr(self, name)) > MAX_RANGE_FRACTION:
+                raise ConfigError(f"SigmoidTissue.{name} must be within +-{MAX_RANGE_FRACTION:g} (fractions of the range); "
+                                  f"got {getattr(self, name)!r}")
         self.shape.require_within(self.workspace)
 
     @property
