@@ -39,7 +39,7 @@ from palpate.errors import ConfigError, DataError
 
 __all__ = [
     "MEMORY_BUDGET_ENV", "DEFAULT_MEMORY_BUDGET_MB", "RAISE_HINT", "FILE_SHARES", "BYTES_PER_PIXEL",
-    "BYTES_PER_CSV_ROW", "MAX_CSV_FIELD", "MAX_RANGE_FRACTION", "BYTES_PER_CANDIDATE", "BYTES_PER_SIM_CANDIDATE", "BYTES_PER_TRIAL", "BYTES_PER_SLIDE_SAMPLE",
+    "BYTES_PER_CSV_ROW", "MAX_CSV_FIELD", "MAX_RANGE_FRACTION", "BYTES_PER_CANDIDATE", "BYTES_PER_SIM_CANDIDATE", "BYTES_PER_TRIAL", "BYTES_PER_SLIDE_SAMPLE", "BYTES_PER_SAMPLE",
     "memory_budget", "file_limit", "check_file", "read_text", "read_bytes", "check_image_pixels", "max_csv_rows",
     "check_csv_rows", "session_bytes", "require_budget", "max_trials", "check_trials", "mib",
 ]
@@ -75,6 +75,8 @@ BYTES_PER_CANDIDATE = 12 * 1024
 #: Bytes each candidate-grid point of a simulated session (measurements at the batch
 #: points only, the exact GP priced separately) is charged.
 BYTES_PER_SIM_CANDIDATE = 4 * 1024
+#: Bytes each sample a session holds is charged (its position, value and the models' rows).
+BYTES_PER_SAMPLE = 64
 #: Bytes each sample along a sliding tour is charged (the planned points, the readings).
 BYTES_PER_SLIDE_SAMPLE = 256
 #: Bytes of the budget each trial of a sweep or a table is charged (its spec and result).
@@ -198,7 +200,7 @@ def session_bytes(*, n_grid: int, n_samples: int, largest_tour: int, exact_gp: b
     and ``slide_samples`` samples along one sliding tour."""
     n_grid, n, t = int(n_grid), int(n_samples), int(largest_tour)
     gp = 8 * (3 * n * n + 2 * n * n_grid) if exact_gp else 0
-    return n_grid * int(per_candidate) + gp + 48 * (t + 1) ** 2 + BYTES_PER_SLIDE_SAMPLE * int(slide_samples)
+    return n_grid * int(per_candidate) + BYTES_PER_SAMPLE * n + gp + 48 * (t + 1) ** 2 + BYTES_PER_SLIDE_SAMPLE * int(slide_samples)
 
 
 def require_budget(need_bytes: float, what: str, *, most: str | None = None) -> None:

@@ -311,6 +311,7 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
         ("--n-initial" if n_initial >= batch_size else "--batch-size",
          f"a tour of {tour:,} points", need(n_grid=0, n_samples=0, slide_samples=0)),
         ("--spacing-mm", f"{slide:,} samples along one tour", need(n_grid=0, n_samples=0, largest_tour=0)),
+        ("--iterations", f"{n:,} samples", need(n_grid=0, largest_tour=0, slide_samples=0)),
         ("--iterations", f"{n:,} samples on {n_grid:,} candidates", need()),
     ]
     for option, what, nbytes in checks:

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from palpate.errors import DataError
+from palpate.errors import DataError, NoContrastError
 from palpate.geometry import Workspace, as_points
 from palpate.gp.model import GaussianProcess, GPHyperparameters
 from palpate.probe.recording import read_dvrk_sweep
@@ -188,6 +188,9 @@ class RecordedTissue:
         self.values = v
         self.noise = float(noise)
         self.range = float(v.max() - v.min())
+        if not self.range > 1e-9 * max(float(np.abs(v).max()), 1e-300):
+            raise NoContrastError(f"the recorded map has no contrast (max - min = {self.range:.3g}): its boundary is "
+                                  "undefined, so it cannot be replayed as a phantom")
         xs, ys = workspace.axes
         self._f = RegularGridInterpolator((ys, xs), v, method="linear", bounds_error=False, fill_value=None)
 
