@@ -229,6 +229,16 @@ FIGURES: tuple[Figure, ...] = (
            "count", ALL, ("C1", "C2"),
            classes=("syntax error", "unknown key", "missing key", "wrong type", "non-finite", "negative or zero",
                     "alpha", "gamma", "batch", "grid", "zero-area region", "over a ceiling")),
+    Figure("cli_fuzz", "cases", "command-line fuzz cases run (every command: numbers at and beyond each limit, "
+           "NaN/inf, hostile files, crafted logs)", "count", Target("report", aim=Target("at_least", 300)), ("C1", "C2")),
+    Figure("cli_fuzz", "tracebacks", "fuzz cases that ended in a traceback", "count", ZERO, ("C1",)),
+    Figure("cli_fuzz", "silent_acceptances", "fuzz cases that exited 0 (a bad input accepted)", "count", ZERO, ("C1", "C2")),
+    Figure("cli_fuzz", "not_one_line", "fuzz failures not ending as one line on stderr with exit status 2", "count",
+           ZERO, ("C1",)),
+    Figure("cli_fuzz", "files_changed", "fuzz cases that changed a file or a log (scratch files hashed before and after)",
+           "count", ZERO, ("C1", "L5")),
+    Figure("cli_fuzz", "peak_memory", "peak resident memory of a process running fuzz cases (limit: 1 GiB)", "max",
+           Target("within_limits"), ("C1",), unit="B", show="MiB"),
     # --- dashboard (D1) ---------------------------------------------------------------------------
     Figure("dashboard", "ingest_under_abuse", "samples lost while the live view is abused (reconnects, slow readers, "
            "malformed and huge requests)", "count", ZERO, ("D1",),

@@ -10,7 +10,7 @@ from typing import Any
 import click
 
 from palpate.cli.main import PalpateGroup
-from palpate.cli.options import NOISE, json_option, seed_option
+from palpate.cli.options import NOISE, json_option, seed_option, within_trials
 
 __all__ = ["bench"]
 
@@ -74,7 +74,7 @@ def scale(cases: tuple[str, ...], tumor: str, noise: float, seed: int, live_max:
 
 
 @bench.command()
-@click.option("--trials", default=48, show_default=True, type=click.IntRange(2), help="Table 3.1 trials per measurement.")
+@click.option("--trials", default=48, show_default=True, type=click.IntRange(2), callback=within_trials, help="Table 3.1 trials per measurement.")
 @seed_option("Base seed of the trials (an integer >= 0).")
 @json_option("Print the lines as one JSON list instead of text.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help=_OUTPUT_HELP)

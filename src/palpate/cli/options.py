@@ -28,7 +28,7 @@ __all__ = [
     "DEFAULT_OUT", "FIGURE_SUFFIXES", "KERNELS", "SET_EXAMPLE", "Quantity", "NOISE", "BIAS", "mm",
     "json_option", "set_option", "figure_option", "plot_extra_missing", "out_dir_option", "seed_option", "jobs_option",
     "tumor_options", "workspace_options", "noise_options", "method_options", "run_options",
-    "session_options", "SESSION_OPTION_NAMES", "check_session_size",
+    "session_options", "SESSION_OPTION_NAMES", "check_session_size", "within_trials", "check_trial_count",
     "method_session_config", "protocol_config", "trial_spec", "confidence_defaults", "run_spec", "check_methods",
     "template_config",
     "console", "progress", "limit_blas", "count_fallbacks", "FallbackCount",
@@ -319,6 +319,27 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
             require_budget(nbytes, what)
         except ConfigError as exc:
             raise click.BadParameter(str(exc), param_hint=f"'{option}'") from exc
+
+
+def within_trials(ctx: click.Context, param: click.Parameter, value: int) -> int:
+    """``--trials``: at most the trials that fit the memory budget (palpate.limits)."""
+    from palpate.limits import max_trials
+
+    if value is not None and value > max_trials():
+        check_trial_count(value, param_hint="'--trials'")
+    return value
+
+
+def check_trial_count(n: int, param_hint: str = "'--trials'") -> None:
+    """Refuse a table of ``n`` trials beyond palpate.limits.max_trials (one line, before any trial)."""
+    from palpate.errors import ConfigError
+    from palpate.limits import check_trials
+
+    try:
+        check_trials(n, "the table")
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc), param_hint=param_hint) from exc
+
 
 
 # --- the one place each configuration is built --------------------------------------------

@@ -234,13 +234,11 @@ def stream_cmd(
     opts: dict[str, Any] = {}
     if calibration is not None:
         opts["calibration"] = Calibration.load(calibration)
-    elif not url.startswith("sim:"):
-        click.echo(
-            "warning: no --calibration: nominal 2 mm / 4096 counts, not linearized", err=True
-        )
     writer = None
     try:
         with open_probe(url, **opts) as probe:
+            if calibration is None and not url.startswith("sim:"):
+                click.echo("warning: no --calibration: nominal 2 mm / 4096 counts, not linearized", err=True)
             click.echo(f"probe {url}: firmware {probe.firmware}")
             if record:
                 writer = RecordingWriter(record, metadata={"url": url, "firmware": probe.firmware})

@@ -127,7 +127,12 @@ def run_cmd(
     from palpate.runs.protocol import physical_session_config
     from palpate.runs.runner import execute, start_run
 
+    if not robot.startswith("sim:"):
+        raise click.BadParameter(f"session runs from the CLI drive the simulated robot only (sim://...); got {robot!r}",
+                                 param_hint="'--robot'")
     if recording:
+        with _open(db, create=False, readonly=True) as store:  # the recording must exist before anything is written
+            store.info(recording)
         tissue: dict[str, Any] = {"kind": "recording", "session": recording, "noise": noise}
     else:
         tissue = {"kind": "sigmoid", "shape": tumor, "noise": noise}

@@ -20,6 +20,7 @@ from palpate.cli.options import (
     Quantity,
     check_methods,
     check_session_size,
+    check_trial_count,
     console,
     count_fallbacks,
     jobs_option,
@@ -28,36 +29,18 @@ from palpate.cli.options import (
     progress,
     seed_option,
     template_config,
+    within_trials,
 )
 from palpate.cli.sweep import scheduler_option
 
 __all__ = ["table31", "table32", "convergence", "compare"]
-
-def _within_trials(ctx: click.Context, param: click.Parameter, value: int) -> int:
-    """``--trials``: at most the trials that fit the memory budget (palpate.limits)."""
-    from palpate.limits import max_trials
-
-    if value is not None and value > max_trials():
-        _check_trial_count(value, param_hint="'--trials'")
-    return value
-
-
-def _check_trial_count(n: int, param_hint: str = "'--trials'") -> None:
-    from palpate.errors import ConfigError
-    from palpate.limits import check_trials
-
-    try:
-        check_trials(n, "the table")
-    except ConfigError as exc:
-        raise click.BadParameter(str(exc), param_hint=param_hint) from exc
-
 
 _FRACTION = NOISE
 _BIAS = BIAS
 
 
 @click.command(cls=PalpateCommand)
-@click.option("--trials", default=5, show_default=True, type=click.IntRange(min=1), callback=_within_trials, help="Trials per cell.")
+@click.option("--trials", default=5, show_default=True, type=click.IntRange(min=1), callback=within_trials, help="Trials per cell.")
 @jobs_option()
 @seed_option("Base seed (the trial seeds derive from it; an integer >= 0).")
 @out_dir_option("table31.md and table31.csv")
@@ -93,7 +76,7 @@ def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float
     tus = tuple(tumors) or TUMORS
     rows = _select_rows(row_sel)
     n = len(rows) * len(tus) * len(ms) * trials
-    _check_trial_count(n)
+    check_trial_count(n)
     with _tracked(con, f"Table 3.1 ({jobs} workers)", n) as (fallbacks, done):
         table = run_table31(trials=trials, seed=seed, jobs=jobs, rows=rows, tumors=tus, methods=ms,
                             template=template_config(lengthscale_mm=lengthscale, kernel=kernel),
@@ -171,7 +154,7 @@ def _print_paired(con: Any, table: Any, out_dir: Path, rows: Any = None) -> None
               help="Noise levels, fractions of the stiffness range (repeat); default 0.01 and 0.10.")
 @click.option("--bias", "biases", multiple=True, type=_BIAS,
               help="Bias levels, fractions of the stiffness range (repeat), simulated without noise.")
-@click.option("--trials", default=10, show_default=True, type=click.IntRange(min=1), callback=_within_trials, help="Trials per cell.")
+@click.option("--trials", default=10, show_default=True, type=click.IntRange(min=1), callback=within_trials, help="Trials per cell.")
 @jobs_option()
 @seed_option("Base seed (the trial seeds derive from it; an integer >= 0).")
 @out_dir_option("compare.md, compare.csv and paired.md")
@@ -187,7 +170,7 @@ def compare(methods: tuple[str, ...], tumors: tuple[str, ...], noises: tuple[flo
     rows = compare_rows(noises, biases)
     tus = tuple(tumors) or ("disk", "horseshoe")
     n = len(rows) * len(tus) * len(ms) * trials
-    _check_trial_count(n)
+    check_trial_count(n)
     with _tracked(con, f"compare ({jobs} workers)", n) as (fallbacks, done):
         comparison = run_compare(ms, rows=rows, tumors=tus, trials=trials, seed=seed, jobs=jobs, on_result=done)
     _print_table31(con, comparison.table, title="Method comparison", thesis=False)
@@ -225,7 +208,7 @@ def _print_table31(con: Any, table: Any, *, title: str = "Table 3.1", thesis: bo
 
 
 @click.command(cls=PalpateCommand)
-@click.option("--trials", default=5, show_default=True, type=click.IntRange(min=1), callback=_within_trials, help="Trials per noise level and algorithm.")
+@click.option("--trials", default=5, show_default=True, type=click.IntRange(min=1), callback=within_trials, help="Trials per noise level and algorithm.")
 @jobs_option()
 @seed_option("Base seed (the trial seeds derive from it; an integer >= 0).")
 @click.option("--noise", "noises", multiple=True, type=_FRACTION, default=(0.01, 0.10), show_default=True,
@@ -248,7 +231,7 @@ def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tu
 
 
 @click.command("table32", cls=PalpateCommand)
-@click.option("--trials", type=click.IntRange(min=1), callback=_within_trials, default=5, show_default=True, help="ILS-UCB trials per phantom.")
+@click.option("--trials", type=click.IntRange(min=1), callback=within_trials, default=5, show_default=True, help="ILS-UCB trials per phantom.")
 @seed_option("Seed of the probe noise and the robot's positioning error (an integer >= 0).")
 @click.option("--grid", type=click.IntRange(min=2), default=100, show_default=True, help="Candidate grid points per axis.")
 @click.option("--noise", type=_FRACTION, default=0.05, show_default=True, help="Probe noise, a fraction of the stiffness range.")

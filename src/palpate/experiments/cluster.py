@@ -194,7 +194,9 @@ class ResultsFile:
         out: dict[str, TrialResult] = {}
         if not self.path.exists():
             return out
-        lines = self.path.read_text().splitlines()
+        from palpate.limits import read_text
+
+        lines = read_text(self.path, "recording", what="results file (JSON lines)").splitlines()
         for i, line in enumerate(lines, start=1):
             if not line.strip():
                 continue
