@@ -193,14 +193,15 @@ def check_csv_rows(n_rows: int, *, path: str | Path = "") -> None:
 
 
 def session_bytes(*, n_grid: int, n_samples: int, largest_tour: int, exact_gp: bool,
-                  slide_samples: int = 0, per_candidate: int = BYTES_PER_CANDIDATE) -> int:
+                  slide_samples: int = 0, batch: int = 0, per_candidate: int = BYTES_PER_CANDIDATE) -> int:
     """Estimated memory of one session, bytes: ``n_grid`` candidate points (``per_candidate``
     bytes each), ``n_samples`` samples in the end, tours of up to ``largest_tour`` points
-    (their pairwise distances), the exact GP's matrices (``exact_gp``: n x n and n x N)
-    and ``slide_samples`` samples along one sliding tour."""
+    (their pairwise distances), the exact GP's matrices (``exact_gp``: n x n and n x N),
+    ``slide_samples`` samples along one sliding tour and a ``batch`` selected on the grid
+    (the pending points' covariance rows, batch x N)."""
     n_grid, n, t = int(n_grid), int(n_samples), int(largest_tour)
     gp = 8 * (3 * n * n + 2 * n * n_grid) if exact_gp else 0
-    return n_grid * int(per_candidate) + BYTES_PER_SAMPLE * n + gp + 48 * (t + 1) ** 2 + BYTES_PER_SLIDE_SAMPLE * int(slide_samples)
+    return n_grid * int(per_candidate) + BYTES_PER_SAMPLE * n + gp + 16 * int(batch) * n_grid + 48 * (t + 1) ** 2 + BYTES_PER_SLIDE_SAMPLE * int(slide_samples)
 
 
 def require_budget(need_bytes: float, what: str, *, most: str | None = None) -> None:

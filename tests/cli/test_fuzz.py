@@ -152,3 +152,25 @@ def test_demo_without_the_plot_extra_prints_its_result(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-2000:]
     assert "boundary error" in r.stdout and "[plot]" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "out" / "demo.png").exists()
+
+
+#: The largest sizes the default budget accepts, run for real: each must stay within 1 GiB.
+LARGEST_ACCEPTED = [
+    ["session", "run", "--grid", "209", "--iterations", "3", "--db", "{S}/s.db"],
+    ["simulate", "--batch-size", "250", "--iterations", "1"],
+]
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("args", LARGEST_ACCEPTED, ids=[" ".join(a[:3]) for a in LARGEST_ACCEPTED])
+def test_the_largest_accepted_sizes_stay_within_1_gib(tmp_path: Path, args: list[str], reliability) -> None:  # type: ignore[no-untyped-def]
+    argv = [a.replace("{S}", str(tmp_path)) for a in args]
+    code = ("import resource, sys, runpy; sys.argv = ['palpate', *sys.argv[1:]]\n"
+            "try:\n    runpy.run_module('palpate', run_name='__main__')\n"
+            "finally:\n    print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, file=sys.stderr)")
+    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, env=_env(),
+                       preexec_fn=_limit, cwd=tmp_path, timeout=1200)
+    assert r.returncode == 0, r.stderr[-2000:]
+    peak = int(r.stderr.rsplit("MAXRSS", 1)[1].split()[0])
+    reliability.record("cli_fuzz", "peak_memory", peak, limit=RSS_LIMIT)
+    assert peak <= RSS_LIMIT, peak

@@ -283,6 +283,7 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
     from palpate.limits import (
         BYTES_PER_CANDIDATE,
         BYTES_PER_SIM_CANDIDATE,
+        memory_budget,
         require_budget,
         session_bytes,
     )
@@ -303,20 +304,36 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
 
     def need(**kw: Any) -> int:
         args = {"n_grid": n_grid, "n_samples": n, "largest_tour": tour, "exact_gp": exact, "slide_samples": slide,
-                "per_candidate": per_candidate, **kw}
+                "batch": batch_size, "per_candidate": per_candidate, **kw}
         return session_bytes(**args)
 
+    def largest(fits: Callable[[int], bool], hi: int) -> int:
+        lo = 0  # the largest k in 0..hi with fits(k), fits monotone
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            lo, hi = (mid, hi) if fits(mid) else (lo, mid - 1)
+        return lo
+
+    budget_bytes = memory_budget()
+    tour_option = "--n-initial" if n_initial >= batch_size else "--batch-size"
+    only_grid = {"n_samples": 0, "largest_tour": 0, "slide_samples": 0, "batch": 0}
+    side = largest(lambda g: need(**{**only_grid, "n_grid": g * g}) <= budget_bytes, 10**6)
+    longest = largest(lambda t: need(n_grid=0, n_samples=0, slide_samples=0, largest_tour=t) <= budget_bytes, 10**7)
+    widest = largest(lambda b: need(**{**only_grid, "batch": b}) <= budget_bytes, 10**7)
     checks = [
-        ("--grid", f"{grid_text} ({n_grid:,} candidate points)", need(n_samples=0, largest_tour=0, slide_samples=0)),
-        ("--n-initial" if n_initial >= batch_size else "--batch-size",
-         f"a tour of {tour:,} points", need(n_grid=0, n_samples=0, slide_samples=0)),
-        ("--spacing-mm", f"{slide:,} samples along one tour", need(n_grid=0, n_samples=0, largest_tour=0)),
-        ("--iterations", f"{n:,} samples", need(n_grid=0, largest_tour=0, slide_samples=0)),
-        ("--iterations", f"{n:,} samples on {n_grid:,} candidates", need()),
+        ("--grid", f"{grid_text} ({n_grid:,} candidate points)", need(**only_grid),
+         f"--grid {side}" if grid_text.startswith("--grid") else None),
+        ("--batch-size", f"batches of {batch_size:,} on {n_grid:,} candidates", need(**{**only_grid, "batch": batch_size}),
+         f"--batch-size {widest}"),
+        (tour_option, f"a tour of {tour:,} points", need(n_grid=0, n_samples=0, slide_samples=0, batch=0),
+         f"{tour_option} {longest}"),
+        ("--spacing-mm", f"{slide:,} samples along one tour", need(n_grid=0, n_samples=0, largest_tour=0, batch=0), None),
+        ("--iterations", f"{n:,} samples", need(n_grid=0, largest_tour=0, slide_samples=0, batch=0), None),
+        ("--iterations", f"{n:,} samples on {n_grid:,} candidates", need(), None),
     ]
-    for option, what, nbytes in checks:
+    for option, what, nbytes, most in checks:
         try:
-            require_budget(nbytes, what)
+            require_budget(nbytes, what, most=most)
         except ConfigError as exc:
             raise click.BadParameter(str(exc), param_hint=f"'{option}'") from exc
 
