@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import resource
 import subprocess
 import sys
 from pathlib import Path
@@ -29,6 +28,8 @@ from pathlib import Path
 import pytest
 
 from tests.cli.fuzz_cases import generate
+
+resource = pytest.importorskip("resource", reason="the memory limit of the children needs the POSIX resource module")
 
 REPO = Path(__file__).resolve().parents[2]
 #: Address space of the child processes, bytes.
@@ -174,3 +175,20 @@ def test_the_largest_accepted_sizes_stay_within_1_gib(tmp_path: Path, args: list
     peak = int(r.stderr.rsplit("MAXRSS", 1)[1].split()[0])
     reliability.record("cli_fuzz", "peak_memory", peak, limit=RSS_LIMIT)
     assert peak <= RSS_LIMIT, peak
+
+
+@pytest.mark.parametrize("args", [
+    ["probe", "stream", "--port", "sim://", "--duration", "0.2", "--record", "/dev/full"],
+    ["probe", "calibrate", "{S}/points.csv", "-o", "/dev/full", "--degree", "1", "--max-rms-um", "1000"],
+], ids=["stream --record", "calibrate -o"])
+def test_a_full_disk_under_an_output_is_one_line(tmp_path: Path, args: list[str]) -> None:
+    if not Path("/dev/full").exists():
+        pytest.skip("/dev/full (a device whose writes fail with ENOSPC) exists on Linux only")
+    from click.testing import CliRunner
+
+    from palpate.cli.main import main
+
+    (tmp_path / "points.csv").write_text("position_m,counts\n" + "".join(f"{i * 1e-4},{i * 204.8}\n" for i in range(60)))
+    r = CliRunner().invoke(main, [a.replace("{S}", str(tmp_path)) for a in args])
+    err = r.stderr.strip()
+    assert r.exit_code == 2 and err.startswith("Error: ") and "\n" not in err and "No space" in err, (r.exit_code, r.output)
