@@ -268,3 +268,23 @@ def limit_cases(scratch: Path, db: list[str]) -> list[list[str]]:
         ["--memory-budget-mb", "16", "simulate", "--tumor", str(scratch / "points.csv"), "--width", "50", "--height", "25"],
     ]
     return out
+
+
+def real_log_cases(scratch: Path) -> list[list[str]]:
+    """Cases on a real session log whose stored spec was replaced by JSON nested 200,000
+    deep (written with sqlite3, as a hostile editor would): every command that parses the
+    spec must refuse it as one line."""
+    import sqlite3
+
+    from click.testing import CliRunner
+
+    log = scratch / "logs" / "deep-spec.db"
+    log.parent.mkdir(exist_ok=True)
+    r = CliRunner().invoke(main, ["session", "run", "--db", str(log), "--iterations", "0", "--id", "deep"])
+    assert r.exit_code == 0, r.output
+    with sqlite3.connect(log) as con:
+        con.execute("UPDATE sessions SET spec = ? WHERE id = 'deep'", ("[" * 200_000 + "]" * 200_000,))
+    db = ["--db", str(log)]
+    return [["session", "list", *db], ["session", "show", "deep", *db], ["session", "resume", "deep", *db],
+            ["session", "report", "deep", "-o", str(scratch / "r.html"), *db],
+            ["session", "run", "--recording", "deep", *db]]

@@ -86,7 +86,9 @@ def _judge(reports: list[dict], reliability, scratch: Path) -> None:  # type: ig
 
 @pytest.mark.long
 def test_every_generated_case_is_refused_as_one_line(tmp_path: Path, reliability) -> None:  # type: ignore[no-untyped-def]
-    cases = generate(tmp_path)
+    from tests.cli.fuzz_cases import real_log_cases
+
+    cases = generate(tmp_path) + real_log_cases(tmp_path)
     assert len(cases) >= 300, len(cases)
     _judge(_run_cases(tmp_path, cases), reliability, tmp_path)
 
@@ -157,7 +159,7 @@ def test_demo_without_the_plot_extra_prints_its_result(tmp_path: Path) -> None:
 
 #: The largest sizes the default budget accepts, run for real: each must stay within 1 GiB.
 LARGEST_ACCEPTED = [
-    ["session", "run", "--grid", "209", "--iterations", "3", "--db", "{S}/s.db"],
+    ["session", "run", "--grid", "207", "--iterations", "3", "--db", "{S}/s.db"],
     ["simulate", "--batch-size", "250", "--iterations", "1"],
 ]
 

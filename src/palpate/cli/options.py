@@ -316,15 +316,19 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
 
     budget_bytes = memory_budget()
     tour_option = "--n-initial" if n_initial >= batch_size else "--batch-size"
-    only_grid = {"n_samples": 0, "largest_tour": 0, "slide_samples": 0, "batch": 0}
+    only_grid = {"n_samples": 0, "largest_tour": 0, "slide_samples": 0}
     side = largest(lambda g: need(**{**only_grid, "n_grid": g * g}) <= budget_bytes, 10**6)
-    longest = largest(lambda t: need(n_grid=0, n_samples=0, slide_samples=0, largest_tour=t) <= budget_bytes, 10**7)
+    longest = largest(lambda t: need(n_grid=0, n_samples=0, slide_samples=0, largest_tour=t, batch=0) <= budget_bytes, 10**7)
     widest = largest(lambda b: need(**{**only_grid, "batch": b}) <= budget_bytes, 10**7)
+    grid_bytes, batch_bytes = need(**only_grid, batch=0), need(**only_grid, n_grid=0) + 16 * batch_size * n_grid
+    if grid_bytes >= batch_bytes or widest == 0:
+        grid_check = ("--grid", f"{grid_text} ({n_grid:,} candidate points, batches of {batch_size:,})", need(**only_grid),
+                      f"--grid {side}" if grid_text.startswith("--grid") else None)
+    else:
+        grid_check = ("--batch-size", f"batches of {batch_size:,} on {n_grid:,} candidates", need(**only_grid),
+                      f"--batch-size {widest}")
     checks = [
-        ("--grid", f"{grid_text} ({n_grid:,} candidate points)", need(**only_grid),
-         f"--grid {side}" if grid_text.startswith("--grid") else None),
-        ("--batch-size", f"batches of {batch_size:,} on {n_grid:,} candidates", need(**{**only_grid, "batch": batch_size}),
-         f"--batch-size {widest}"),
+        grid_check,
         (tour_option, f"a tour of {tour:,} points", need(n_grid=0, n_samples=0, slide_samples=0, batch=0),
          f"{tour_option} {longest}"),
         ("--spacing-mm", f"{slide:,} samples along one tour", need(n_grid=0, n_samples=0, largest_tour=0, batch=0), None),
