@@ -168,6 +168,34 @@ def shape_files(scratch: Path) -> dict[str, str]:
     return out
 
 
+def calibration_files(scratch: Path) -> dict[str, str]:
+    """Calibration JSON files that look right but must be refused."""
+    d = scratch / "calibrations"
+    d.mkdir(exist_ok=True)
+    good = {"format": "palpate.probe.calibration", "version": 1, "coefficients_m": [0.0, 1e-3], "origin_counts": 0.0,
+            "segment_counts": 4096.0, "segment_m": 2e-3, "residual_rms_m": None, "residual_max_m": None, "n_points": 20,
+            "note": ""}
+    variants: dict[str, object] = {
+        "other-format": {**good, "format": "something.else"}, "newer-version": {**good, "version": 99},
+        "no-version": {k: v for k, v in good.items() if k != "version"},
+        "no-coefficients": {k: v for k, v in good.items() if k != "coefficients_m"},
+        "coefficients-text": {**good, "coefficients_m": "0, 1"}, "coefficients-empty": {**good, "coefficients_m": []},
+        "coefficients-many": {**good, "coefficients_m": [0.0] * 50}, "coefficients-nested": {**good, "coefficients_m": [[0.0]]},
+        "coefficient-huge": {**good, "coefficients_m": [0.0, 10**400]}, "coefficient-null": {**good, "coefficients_m": [None]},
+        "segment-zero": {**good, "segment_counts": 0}, "segment-negative": {**good, "segment_m": -1},
+        "origin-text": {**good, "origin_counts": "zero"}, "n-points-text": {**good, "n_points": "many"},
+        "a-list": [good], "a-number": 3, "null": None,
+    }
+    out = {}
+    for name, obj in variants.items():
+        text = json.dumps(obj) if name != "coefficient-huge" else json.dumps(good).replace("[0.0, 0.001]", "[0.0, 1e400]")
+        (d / f"{name}.json").write_text(text)
+        out[name] = str(d / f"{name}.json")
+    (d / "nan.json").write_text(json.dumps(good).replace("[0.0, 0.001]", "[NaN, 0.001]"))
+    out["nan"] = str(d / "nan.json")
+    return out
+
+
 def generate(scratch: Path) -> list[list[str]]:
     """Every fuzz case (a list of command-line arguments), in a fixed order."""
     S = str(scratch)
@@ -209,6 +237,8 @@ def generate(scratch: Path) -> list[list[str]]:
             cases.append(make(f))
     for f in shapes.values():
         cases.append(readers["simulate --tumor"](f))
+    for f in calibration_files(scratch).values():
+        cases.append(readers["probe stream --calibration"](f))
     # crafted logs into every command that opens a log
     for cmd_name in LOG_READERS:
         args = cmd_name.split() + [a.replace("{S}", S) for a in BASE.get(cmd_name, [])]
@@ -282,8 +312,13 @@ def real_log_cases(scratch: Path) -> list[list[str]]:
     log.parent.mkdir(exist_ok=True)
     r = CliRunner().invoke(main, ["session", "run", "--db", str(log), "--iterations", "0", "--id", "deep"])
     assert r.exit_code == 0, r.output
-    with sqlite3.connect(log) as con:
-        con.execute("UPDATE sessions SET spec = ? WHERE id = 'deep'", ("[" * 200_000 + "]" * 200_000,))
+    con = sqlite3.connect(log)
+    try:
+        with con:
+            con.execute("UPDATE sessions SET spec = ? WHERE id = 'deep'", ("[" * 200_000 + "]" * 200_000,))
+        con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    finally:
+        con.close()
     db = ["--db", str(log)]
     return [["session", "list", *db], ["session", "show", "deep", *db], ["session", "resume", "deep", *db],
             ["session", "report", "deep", "-o", str(scratch / "r.html"), *db],

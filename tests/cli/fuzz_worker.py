@@ -6,7 +6,8 @@ case runs through click's CliRunner in this process (one interpreter start for a
 with the scratch folder as the working directory. For each case it reports the exit
 status, stderr, whether an exception escaped the command, whether any file under the
 scratch folder changed (sizes and modification times of all, SHA-256 of every ``.db``
-file), and the process's peak resident memory so far.
+file; SQLite's ``-shm`` index and an empty ``-wal`` that opening a log may leave hold no
+data and are not counted), and the process's peak resident memory so far.
 """
 
 from __future__ import annotations
@@ -24,12 +25,16 @@ def snapshot(root: Path) -> dict[str, str]:
     """Every file under ``root`` (not following links): size and mtime, and the SHA-256 of logs."""
     out: dict[str, str] = {}
     for dirpath, dirnames, filenames in os.walk(root):
-        for name in filenames + dirnames:
+        for name in dirnames:
+            out[str((Path(dirpath) / name).relative_to(root))] = "dir"
+        for name in filenames:
             p = Path(dirpath) / name
             try:
                 st = p.lstat()
             except OSError:
                 continue
+            if name.endswith("-shm") or (name.endswith("-wal") and st.st_size == 0):
+                continue  # SQLite's shared-memory index and an empty WAL hold no data
             sig = f"{st.st_mode:o}:{st.st_size}:{st.st_mtime_ns}"
             if p.suffix == ".db" and p.is_file() and st.st_size < 2**24:
                 sig += ":" + hashlib.sha256(p.read_bytes()).hexdigest()

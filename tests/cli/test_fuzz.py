@@ -159,7 +159,7 @@ def test_demo_without_the_plot_extra_prints_its_result(tmp_path: Path) -> None:
 
 #: The largest sizes the default budget accepts, run for real: each must stay within 1 GiB.
 LARGEST_ACCEPTED = [
-    ["session", "run", "--grid", "207", "--iterations", "3", "--db", "{S}/s.db"],
+    ["session", "run", "--grid", "207", "--db", "{S}/s.db"],
     ["simulate", "--batch-size", "250", "--iterations", "1"],
 ]
 
