@@ -5,8 +5,8 @@ address-space limit (``resource.RLIMIT_AS``) and the cases as a JSON list on std
 case runs through click's CliRunner in this process (one interpreter start for all),
 with the scratch folder as the working directory. For each case it reports the exit
 status, stderr, whether an exception escaped the command, whether any file under the
-scratch folder changed (sizes and modification times of all, SHA-256 of every ``.db``
-file; SQLite's ``-shm`` index and an empty ``-wal`` that opening a log may leave hold no
+scratch folder changed (sizes and modification times of all files; for every ``.db``
+file, SHA-256 of its schema and rows, or of its bytes when it is not SQLite; SQLite's ``-shm`` index and an empty ``-wal`` that opening a log may leave hold no
 data and are not counted), and the process's peak resident memory so far.
 """
 
@@ -19,6 +19,28 @@ import resource
 import sys
 import traceback
 from pathlib import Path
+
+
+def log_digest(path: Path) -> str:
+    """SHA-256 of what a log holds: its schema and every row of every table, read through
+    SQLite read-only (the WAL included); of the bytes when the file is not SQLite."""
+    import sqlite3
+
+    h = hashlib.sha256()
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name")]
+            for row in con.execute("SELECT type, name, sql FROM sqlite_master ORDER BY type, name"):
+                h.update(repr(row).encode())
+            for t in tables:
+                for row in sorted(repr(r) for r in con.execute(f'SELECT * FROM "{t}"')):
+                    h.update(row.encode())
+        finally:
+            con.close()
+        return "rows:" + h.hexdigest()
+    except sqlite3.Error:
+        return "bytes:" + hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def snapshot(root: Path) -> dict[str, str]:
@@ -37,7 +59,7 @@ def snapshot(root: Path) -> dict[str, str]:
                 continue  # SQLite's shared-memory index and an empty WAL hold no data
             sig = f"{st.st_mode:o}:{st.st_size}:{st.st_mtime_ns}"
             if p.suffix == ".db" and p.is_file() and st.st_size < 2**24:
-                sig += ":" + hashlib.sha256(p.read_bytes()).hexdigest()
+                sig = f"{st.st_mode:o}:" + log_digest(p)  # a log: its rows, not SQLite's page bookkeeping
             out[str(p.relative_to(root))] = sig
     return out
 

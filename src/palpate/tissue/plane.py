@@ -133,7 +133,7 @@ def fit_plane(points_m: ArrayLike) -> PlaneFit:
     if not np.all(np.isfinite(p)):
         raise DataError("plane registration points must be finite")
     c = p.mean(axis=0)
-    _, s, vt = np.linalg.svd(p - c)
+    _, s, vt = np.linalg.svd(p - c, full_matrices=False)  # (n, 3): never the (n, n) U
     if s[1] <= 1e-9 * max(s[0], 1e-300):
         raise DataError("contact points are collinear: they do not define a plane")
     n = vt[2]
