@@ -259,6 +259,10 @@ def limit_cases(scratch: Path, db: list[str]) -> list[list[str]]:
         "combinations": {"grid": {"noise": [0.01] * 3000, "bias": [0.0] * 3000}},
         "bogus-method": {"trials": [{"method": "bogus"}]}, "not-a-table": {"trials": [1, 2]},
         "bogus-key": {"nope": 1}, "grid-not-list": {"grid": {"noise": 0.1}}, "base-list": {"base": [1]},
+        "huge-batch": {"trials": [{"tumor": "disk", "config": {"batch_size": 100_000}}]},
+        "huge-iterations": {"base": {"tumor": "disk", "config": {"iterations": 10**8}}},
+        "huge-n-initial": {"trials": [{"tumor": "disk", "config": {"n_initial": 10**6}}]},
+        "nan-noise": {"trials": [{"tumor": "disk", "noise": "NaN"}]}, "huge-bias": {"trials": [{"tumor": "disk", "bias": 1e308}]},
     }
     out = []
     for name, cfg in sweeps.items():

@@ -269,7 +269,7 @@ SESSION_OPTION_NAMES = (
 # --- sizes checked against the memory budget before anything is allocated -----------------
 def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_size: int, iterations: int,
                        budget: int | None, sliding: bool, width_m: float = 0.0, height_m: float = 0.0,
-                       spacing_m: float | None = None) -> None:
+                       spacing_m: float | None = None, names: dict[str, str] | None = None) -> None:
     """Refuse a session whose candidate grid, samples, tours or sliding samples would not
     fit the memory budget (palpate.limits), naming the option to change; a one-line
     :class:`click.BadParameter` before any session, file or array exists.
@@ -277,7 +277,9 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
     ``sliding``: the session slides between the batch points sampling every ``spacing_m``
     metres over a ``width_m`` x ``height_m`` workspace (the durable runner: the scalable
     GP beyond 500 samples); otherwise it measures the batch points only (the exact GP).
+    ``names`` renames the options in the messages (a sweep names its configuration's keys).
     """
+    rename = names or {}
     from palpate.errors import ConfigError
     from palpate.gp.factory import EXACT_MAX
     from palpate.limits import (
@@ -336,6 +338,8 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
         ("--iterations", f"{n:,} samples on {n_grid:,} candidates", need(), None),
     ]
     for option, what, nbytes, most in checks:
+        for old_name, new_name in rename.items():
+            option, most = option.replace(old_name, new_name), most and most.replace(old_name, new_name)
         try:
             require_budget(nbytes, what, most=most)
         except ConfigError as exc:

@@ -9,7 +9,7 @@ from typing import Any
 import click
 
 from palpate.cli.main import PalpateCommand
-from palpate.cli.options import console, jobs_option, out_dir_option
+from palpate.cli.options import check_session_size, console, jobs_option, out_dir_option
 
 __all__ = ["sweep", "scheduler_option", "results_option"]
 
@@ -44,9 +44,16 @@ def sweep(config: Path, jobs: int, scheduler: str | None, results_path: Path | N
     combination, with the seeds, and streams every trial to the results file.
     """
     from palpate.experiments.cluster import load_sweep_config, run_sweep
+    from palpate.geometry import thesis_workspace
 
     con = console()
     specs = load_sweep_config(config)
+    ws = thesis_workspace()
+    for sc in {(s.config.n_initial, s.config.batch_size, s.config.iterations, s.config.stop.budget) for s in specs}:
+        check_session_size(n_grid=ws.nx * ws.ny, grid_text=f"a {ws.nx} x {ws.ny} grid", n_initial=sc[0],
+                           batch_size=sc[1], iterations=sc[2], budget=sc[3], sliding=False,
+                           names={"--batch-size": "config.batch_size", "--n-initial": "config.n_initial",
+                                  "--iterations": "config.iterations"})
     path = results_path or out_dir / "sweep.jsonl"
     results = run_sweep(specs, jobs=jobs, scheduler=scheduler, results_path=path)
     varying = _varying_fields([r.spec for r in results])
