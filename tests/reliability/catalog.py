@@ -230,7 +230,8 @@ FIGURES: tuple[Figure, ...] = (
            classes=("syntax error", "unknown key", "missing key", "wrong type", "non-finite", "negative or zero",
                     "alpha", "gamma", "batch", "grid", "zero-area region", "over a ceiling")),
     Figure("cli_fuzz", "cases", "command-line fuzz cases run (every command: numbers at and beyond each limit, "
-           "NaN/inf, hostile files, crafted logs)", "count", Target("report", aim=Target("at_least", 300)), ("C1", "C2")),
+           "NaN/inf, hostile files, crafted logs)", "count", Target("report", aim=Target("at_least", 300)), ("C1", "C2"),
+           note="the default run takes a fixed sample of 30 cases; the long run (-m long) all of them"),
     Figure("cli_fuzz", "tracebacks", "fuzz cases that ended in a traceback", "count", ZERO, ("C1",)),
     Figure("cli_fuzz", "silent_acceptances", "fuzz cases that exited 0 (a bad input accepted)", "count", ZERO, ("C1", "C2")),
     Figure("cli_fuzz", "not_one_line", "fuzz failures not ending as one line on stderr with exit status 2", "count",
