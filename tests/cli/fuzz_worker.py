@@ -17,6 +17,7 @@ import json
 import os
 import resource
 import sys
+import time
 import traceback
 from pathlib import Path
 
@@ -74,6 +75,7 @@ def main() -> None:
     cases = json.load(sys.stdin)
     for args in cases:
         before = snapshot(scratch)
+        t0 = time.perf_counter()
         env = {"PALPATE_DB": str(scratch / "default.db")}
         try:
             r = CliRunner().invoke(cli, args, env=env, catch_exceptions=True)
@@ -85,6 +87,7 @@ def main() -> None:
         except BaseException as exc:  # noqa: BLE001 - reported, the test fails on it
             report = {"args": args, "exit": None, "stdout": "", "stderr": "", "escaped": True,
                       "traceback": "".join(traceback.format_exception(exc))[-3000:]}
+        report["seconds"] = time.perf_counter() - t0
         after = snapshot(scratch)
         report["changed"] = sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k))
         report["maxrss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024

@@ -8,6 +8,7 @@ from a :class:`TrialSpec` and runs it; :func:`run_trial` adds the final metrics.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -124,6 +125,15 @@ class TrialSpec:
             raise ConfigError(f"TrialSpec.config must be a SessionConfig; got {type(self.config).__name__}")
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)):
             raise ConfigError(f"TrialSpec.seed must be an integer; got {self.seed!r}")
+        from palpate.limits import MAX_RANGE_FRACTION
+
+        for name in ("noise", "bias"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and abs(v) <= MAX_RANGE_FRACTION):
+                raise ConfigError(f"TrialSpec.{name} must be a finite fraction of the stiffness range within "
+                                  f"+-{MAX_RANGE_FRACTION:g}; got {v!r}")
+        if self.noise < 0:
+            raise ConfigError(f"TrialSpec.noise must be >= 0; got {self.noise!r}")
         noise_std = gp_noise_for(self.noise)
         if self.config.seed != self.seed or self.config.model.noise_std != noise_std:
             cfg = replace(self.config, seed=self.seed, model=replace(self.config.model, noise_std=noise_std))
