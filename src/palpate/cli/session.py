@@ -45,7 +45,18 @@ def _db_option(f: Any) -> Any:
 def _open(db: Path, *, create: bool = True, readonly: bool = False) -> Any:
     from palpate.runs.store import SessionStore
 
-    return SessionStore(db, create=create, readonly=readonly)
+    store = SessionStore(db, create=create, readonly=readonly)
+    for note in store.notes:  # read-only storage, a migration, a session failing its checksums
+        click.echo(f"note: {note}", err=True)
+    return store
+
+
+def _output(path: Path | None, session_id: str, suffix: str, db: Path) -> Path:
+    """The output file of a command on ``session_id``: ``path`` or ``<id><suffix>`` with
+    the id sanitized, checked before any work (its directory exists; not the log)."""
+    from palpate.runs.outputs import check_output_path, log_files, output_name
+
+    return check_output_path(path or output_name(session_id, suffix), protect=log_files(db))
 
 
 @click.group("session", cls=PalpateGroup)
@@ -138,6 +149,10 @@ def run_cmd(
     base = protocol_config(gamma=gamma, alpha=alpha, iterations=iterations, batch_size=batch_size, n_initial=n_initial,
                            base=physical_session_config(noise=noise, seed=seed))
     config = method_session_config(**method, base=base, overrides=overrides)
+    if session_id is not None:
+        from palpate.runs.outputs import check_session_id
+
+        check_session_id(session_id)
     spec = run_spec(config, seed=seed, protocol=protocol, width=mm(width_mm), height=mm(height_mm), nx=grid, ny=grid,
                     tissue=tissue, robot={"url": robot, "position_error": mm(position_error_mm), "seed": seed},
                     probe={"seed": seed}, depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
@@ -221,13 +236,14 @@ def list_cmd(db: Path, as_json: bool) -> None:
     with _open(db, create=False, readonly=True) as store:
         infos = store.sessions()
     if as_json:
-        click.echo(json.dumps([{"id": i.id, "kind": i.kind, "status": i.status, "reason": i.reason, "n": i.n_measurements, "created": i.created, "code_hash": i.code_hash} for i in infos], indent=2))
+        click.echo(json.dumps([{"id": i.id, "kind": i.kind, "status": i.status, "reason": i.reason, "n": i.n_measurements, "created": i.created, "code_hash": i.code_hash, "integrity": i.integrity or "ok"} for i in infos], indent=2))
         return
     if not infos:
         click.echo("no sessions")
     for i in infos:
         reason = f" ({i.reason})" if i.reason else ""
-        click.echo(f"{i.id}  {i.kind:<9} {i.status:<11} {i.n_measurements:>7} measurements{reason}")
+        flag = f"  TAMPERED: {i.integrity}" if i.integrity else ""
+        click.echo(f"{i.id}  {i.kind:<9} {i.status:<11} {i.n_measurements:>7} measurements{reason}{flag}")
 
 
 @session_group.command("export")
@@ -239,7 +255,7 @@ def list_cmd(db: Path, as_json: bool) -> None:
               help="File to write (default: SESSION_ID.csv or SESSION_ID.parquet).")
 def export_cmd(db: Path, session_id: str, fmt: str, output: Path | None) -> None:
     """Export a session's measurements (read-only on the log)."""
-    output = output or Path(f"{session_id}.{fmt}")
+    output = _output(output, session_id, f".{fmt}", db)
     with _open(db, create=False, readonly=True) as store:
         n = store.export_csv(session_id, output) if fmt == "csv" else store.export_parquet(session_id, output)
     click.echo(f"wrote {n} measurements to {output}")
@@ -276,9 +292,10 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
     import numpy as np
 
     from palpate.runs.maps import delaunay_map, map_region, plot_samples_map
+    from palpate.runs.outputs import atomic_output
     from palpate.runs.runner import RunSpec, build_tissue, replay
 
-    out = output or Path(f"{session_id}.png")
+    out = _output(output, session_id, ".png", db)
     with _open(db, create=False, readonly=True) as store:
         info = store.info(session_id)
         click.echo(f"session {info.id}: {info.kind}, {info.status}, {info.n_measurements} measurements, code {info.code_hash}")
@@ -294,7 +311,8 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
             ws = rec.workspace()
             mu = rec.stiffness_map(ws)
             boundary = map_region(mu, ws, 0.7)
-            plot_samples_map(out, ws, mu, rec.uv[rec.valid], boundary=boundary, title=f"recording {rec.name} (alpha 0.7)")
+            plot_samples_map(out, ws, mu, rec.uv[rec.valid], boundary=boundary, title=f"recording {rec.name} (alpha 0.7)",
+                             protect=store.files())
             click.echo(f"boundary area {boundary.area * 1e4:.3f} cm^2 (alpha = 0.7)")
         elif info.kind == "adaptive":
             from palpate.plots import plot_session
@@ -302,7 +320,8 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
             spec = RunSpec.from_dict(info.spec)
             _, shape = build_tissue(spec.tissue, spec.workspace(), store)
             sess = replay(store, session_id)
-            plot_session(sess, out, truth=shape, title=f"session {session_id}")
+            with atomic_output(out, protect=store.files()) as tmp:
+                plot_session(sess, tmp, truth=shape, title=f"session {session_id}")
             m = _metrics(store, session_id)
             if m is not None:
                 click.echo(f"error {m['error_percent']:.3f} % of the search area")
@@ -315,7 +334,7 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
             P = np.column_stack([a["u"], a["v"]])[ok]
             mu = delaunay_map(P, a["value"][ok], ws)
             boundary = map_region(mu, ws, spec.session.level.alpha)
-            plot_samples_map(out, ws, mu, P, boundary=boundary, truth=shape, title=f"raster {session_id}")
+            plot_samples_map(out, ws, mu, P, boundary=boundary, truth=shape, title=f"raster {session_id}", protect=store.files())
     click.echo(f"drew {out}")
 
 

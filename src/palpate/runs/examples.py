@@ -175,13 +175,16 @@ def _format(values: F64, positions: F64) -> str:
 def regenerate(out_dir: Path, *, seed: int = 0) -> list[Path]:
     """Write every example into ``out_dir`` from ``seed``; the same seed gives
     byte-identical files. Returns the paths written."""
+    from palpate.runs.outputs import atomic_output
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for ex in EXAMPLES.values():
         values, positions = ex.build(seed)
         path = out_dir / ex.filename
-        path.write_bytes(_format(values, positions).encode("ascii"))
+        with atomic_output(path) as tmp:
+            tmp.write_bytes(_format(values, positions).encode("ascii"))
         written.append(path)
     return written
 

@@ -1,6 +1,12 @@
 """The checks a session log passes when it opens (requirement L5), before anything is
-written: the SQLite header and ``application_id``, the schema version and tables, the
-``-wal`` file's owner, and the acknowledgement journal's counts against the log.
+written: the SQLite header and ``application_id``, the schema version, the schema's
+objects (exactly those palpate creates: no trigger, view, extra table or index), the
+``-wal`` file's owner, the acknowledgement journal's counts against the log, and every
+session's checksum chain (:mod:`palpate.runs.schema`).
+
+Every check reads the log as SQLite sees it, the main file *with* its ``-wal``; the main
+file alone is read only to tell a lost or swapped ``-wal`` (when it is unreadable on its
+own, as after a checkpoint cut short by a full disk, the journal's log id stands in).
 
 :class:`OpenChecks` holds them as methods of :class:`~palpate.runs.store.SessionStore`
 (they read its ``path``, ``acks_path`` and record what they let pass in ``problems``).
@@ -9,13 +15,23 @@ written: the SQLite header and ``application_id``, the schema version and tables
 from __future__ import annotations
 
 import sqlite3
+from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
 from palpate.errors import StoreError
-from palpate.runs.schema import APPLICATION_ID, COLUMNS, SCHEMA_VERSION, row_digest
+from palpate.runs.schema import (
+    APPLICATION_ID,
+    COLUMNS,
+    OLDEST_VERSION,
+    SCHEMA_VERSION,
+    chain_link,
+    chain_seed,
+    expected_objects,
+    row_digest,
+)
 
-__all__ = ["OpenChecks", "corrupt"]
+__all__ = ["OpenChecks", "corrupt", "ChainBreak", "verify_chains"]
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
@@ -48,7 +64,14 @@ class OpenChecks:
                 )
             return None
         self._check_header()
-        main = self._main_file_view()
+        try:
+            main = self._main_file_view()
+        except StoreError:
+            if not wal_present:
+                raise
+            # The main file alone is not a database yet (a checkpoint that a full disk cut
+            # short): SQLite reads it with its -wal, and the journal names the log's id.
+            return None if journal is None else journal[0]
         log_id = main[0]
         if journal is not None and log_id is not None and journal[0] != log_id:
             if main[2] is not None:
@@ -76,8 +99,8 @@ class OpenChecks:
             raise corrupt(self.path, str(exc)) from exc
         try:
             ver = con.execute("PRAGMA user_version").fetchone()[0]
-            if ver != SCHEMA_VERSION:
-                raise corrupt(self.path, f"schema version {ver}; this palpate reads version {SCHEMA_VERSION}")
+            if not OLDEST_VERSION <= ver <= SCHEMA_VERSION:
+                raise corrupt(self.path, f"schema version {ver}; this palpate reads versions {OLDEST_VERSION} to {SCHEMA_VERSION}")
             has_meta = con.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name='meta'").fetchone()
             if not has_meta:
                 con.close()
@@ -140,7 +163,7 @@ class OpenChecks:
                 missing += n - cnt
                 short.append(f"session {sid}: {n} acknowledged, {cnt} in the log")
                 self._affected.add(sid)
-            elif row is None or row_digest(row) != d:
+            elif row is None or _digest_or_none(row) != d:
                 short.append(f"session {sid}: row seq {q} is not the one acknowledged")
                 self._affected.add(sid)
         if not short:
@@ -174,17 +197,89 @@ class OpenChecks:
         if app != APPLICATION_ID:
             raise corrupt(self.path, f"application_id {app:#x} is not a palpate session log ({APPLICATION_ID:#x})")
 
-    def _check_schema(self, con: sqlite3.Connection) -> None:
+    def _check_schema(self, con: sqlite3.Connection) -> int:
+        """The log's ``application_id``, schema version (returned), page structure and
+        schema objects, exactly those palpate creates (a trigger, view, extra table or
+        index in a crafted log could change rows behind the store's back: refused before
+        any write)."""
         app = con.execute("PRAGMA application_id").fetchone()[0]
         if app != APPLICATION_ID:
             raise corrupt(self.path, f"application_id {app:#x} is not a palpate session log")
-        ver = con.execute("PRAGMA user_version").fetchone()[0]
-        if ver != SCHEMA_VERSION:
-            raise corrupt(self.path, f"schema version {ver}; this palpate reads version {SCHEMA_VERSION}")
+        ver = int(con.execute("PRAGMA user_version").fetchone()[0])
+        if not OLDEST_VERSION <= ver <= SCHEMA_VERSION:
+            raise corrupt(self.path, f"schema version {ver}; this palpate reads versions {OLDEST_VERSION} to {SCHEMA_VERSION}")
         res = [r[0] for r in con.execute("PRAGMA quick_check").fetchall()]
         if res != ["ok"]:
             raise corrupt(self.path, f"quick_check: {'; '.join(map(str, res[:3]))}")
-        names = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        need = {"meta", "sessions", "measurements", "events", "locks"}
-        if not need <= names:
-            raise corrupt(self.path, f"missing tables {sorted(need - names)}")
+        found = frozenset(con.execute("SELECT type, name, tbl_name, sql FROM sqlite_master").fetchall())
+        want = expected_objects(ver)
+        extra = sorted(found - want)
+        missing = sorted(want - found)
+        if extra or missing:
+            parts = []
+            if extra:
+                parts.append("objects palpate did not create: " + ", ".join(f"{t} {n!r}" for t, n, _, _ in extra[:5]))
+            if missing:
+                parts.append("missing or altered: " + ", ".join(f"{t} {n!r}" for t, n, _, _ in missing[:5]))
+            raise corrupt(self.path, f"its schema holds {'; '.join(parts)}; it was refused before any write")
+        return ver
+
+
+@dataclass(frozen=True)
+class ChainBreak:
+    """Where a session's checksum chain breaks: the first row (``seq``) that does not
+    match (``-1``: the session header, or rows out of order), and why."""
+
+    session_id: str
+    seq: int
+    why: str
+
+    def describe(self) -> str:
+        where = "its header" if self.seq < 0 else f"row seq {self.seq}"
+        return f"session {self.session_id}: {where} fails its checksum ({self.why}); rows before it are intact"
+
+
+def verify_chains(con: sqlite3.Connection) -> dict[str, ChainBreak]:
+    """Walk every session's measurements in seq order and recompute the chain; return
+    the first break of each session whose chain does not hold (empty when all do)."""
+    breaks: dict[str, ChainBreak] = {}
+    heads = con.execute("SELECT id, kind, created, spec, code_hash FROM sessions").fetchall()
+    known = set()
+    for sid, kind, created, spec, code in heads:
+        known.add(sid)
+        try:
+            prev = chain_seed(sid, kind, created, spec, code)
+        except (TypeError, ValueError) as exc:
+            breaks[str(sid)] = ChainBreak(str(sid), -1, f"header unreadable: {exc}")
+            continue
+        cur = con.execute("SELECT " + ", ".join(COLUMNS) + ", chain FROM measurements WHERE session_id = ? ORDER BY seq", (sid,))
+        for r in cur:
+            seq = r[0]
+            try:
+                link = chain_link(prev, r[:-1])
+            except (TypeError, ValueError) as exc:
+                breaks[str(sid)] = ChainBreak(str(sid), _as_int(seq), f"a value of the wrong type: {exc}")
+                break
+            if r[-1] != link:
+                why = "no checksum" if r[-1] is None else "edited, corrupted, inserted or deleted row"
+                breaks[str(sid)] = ChainBreak(str(sid), _as_int(seq), why)
+                break
+            prev = link
+    for (sid,) in con.execute("SELECT DISTINCT session_id FROM measurements"):
+        if sid not in known:
+            breaks[str(sid)] = ChainBreak(str(sid), -1, "measurements of a session that does not exist")
+    return breaks
+
+
+def _as_int(v: object) -> int:
+    try:
+        return int(v)  # type: ignore[call-overload, no-any-return]
+    except (TypeError, ValueError):
+        return -1
+
+
+def _digest_or_none(row: tuple[object, ...]) -> str | None:
+    try:
+        return row_digest(row)
+    except (TypeError, ValueError):
+        return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,7 @@ from shapely.geometry.base import BaseGeometry
 from palpate.errors import DataError
 from palpate.geometry import Shape, Workspace
 from palpate.gpas.boundary import implicit_level, region
+from palpate.runs.outputs import atomic_output
 
 __all__ = ["delaunay_map", "map_region", "plot_samples_map"]
 
@@ -52,8 +54,11 @@ def plot_samples_map(
     boundary: BaseGeometry | None = None,
     truth: Shape | None = None,
     title: str = "",
+    protect: Sequence[str | Path] = (),
 ) -> Path:
-    """A one-panel PNG: the map (mm axes), the samples, the boundary and the truth."""
+    """A one-panel PNG: the map (mm axes), the samples, the boundary and the truth,
+    written atomically (:func:`palpate.runs.outputs.atomic_output`; never onto a file of
+    ``protect``, e.g. the session log's files)."""
     from palpate.plots import _draw_geometry, plot_map, subplots
 
     fig, ax = subplots(1, 1, figsize=(7, 4.6), constrained_layout=True)
@@ -67,6 +72,6 @@ def plot_samples_map(
         _draw_geometry(ax, truth.geometry, color="w", lw=1.2, ls="--", label="true boundary")
     ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    with atomic_output(out, protect=protect) as tmp:  # a missing directory is an error
+        fig.savefig(tmp, dpi=120, format=out.suffix.lstrip(".") or "png")
     return out

@@ -142,8 +142,10 @@ def row_to_sample(r: MeasurementRow) -> Sample:
 
 
 def start_run(store: SessionStore, spec: RunSpec, *, session_id: str | None = None) -> str:
-    """Create a stored session for ``spec`` (validated before anything connects)."""
-    build_tissue(spec.tissue, spec.workspace(), store)
+    """Create a stored session for ``spec``; everything :func:`execute` checks before
+    the robot moves (the tissue, the robot URL and its options, the session id) is
+    checked first, so a run refused for its options leaves no session in the log."""
+    open_world(spec, store)  # builds the simulated world only: nothing connects or moves
     return store.create_session(spec.protocol, spec.to_dict(), session_id=session_id)
 
 
@@ -284,10 +286,16 @@ def execute(
         robot, probe, _ = open_world(spec, store)
         store.set_status(session_id, "running", "resumed" if recorded else "")
         ws = spec.workspace()
+        # The robot's clock starts again at each resume: stored times go on from the last
+        # stored one, so ``t`` never goes backwards within a session.
+        t0 = recorded[-1].t if recorded else 0.0
 
         def sink(s: Sample) -> None:
             ok = bool(math.isfinite(s.value) and ws.contains(s.uv[None, :], tol=0.0)[0])
-            store.append(session_id, sample_to_row(s, valid=ok))
+            row = sample_to_row(s, valid=ok)
+            if t0:
+                row = replace(row, t=t0 + max(row.t, 0.0))
+            store.append(session_id, row)
             if on_commit is not None:
                 on_commit(s.seq)
 

@@ -1,13 +1,25 @@
 """The session log's SQLite schema, its version, and the row types it stores.
 
 A palpate session log is an SQLite file with ``application_id`` :data:`APPLICATION_ID`
-and ``user_version`` :data:`SCHEMA_VERSION`; :data:`SCHEMA` creates its tables.
+and ``user_version`` :data:`SCHEMA_VERSION`; :data:`SCHEMA` creates its tables and
+:data:`MIGRATIONS` bring a log of an older version up to date (a new log is created the
+same way, so every log of a version has the same schema text: :func:`expected_objects`).
+
+**The checksum chain.** Every measurement row carries ``chain``, a BLAKE2b digest (128
+bits, hex) of the row's :data:`COLUMNS` values and the previous row's ``chain`` in seq
+order; the first row's previous digest is :func:`chain_seed` of the session's header
+(id, kind, creation time, spec, code hash). Editing, deleting or reordering a row, a
+flipped bit in a value, or an edited header breaks the chain from that row on. The chain
+is not keyed: it is evidence against accidents and careless edits, not against someone
+who recomputes it.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
+import sqlite3
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,9 +27,25 @@ from typing import Any
 
 from palpate.errors import StoreError
 
-__all__ = ["SCHEMA_VERSION", "APPLICATION_ID", "COLUMNS", "SCHEMA", "MeasurementRow", "SessionInfo", "code_hash", "row_digest"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "APPLICATION_ID",
+    "COLUMNS",
+    "SCHEMA",
+    "MIGRATIONS",
+    "MeasurementRow",
+    "SessionInfo",
+    "code_hash",
+    "row_digest",
+    "chain_seed",
+    "chain_link",
+    "expected_objects",
+    "create_schema",
+]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Oldest schema version this palpate opens (and migrates at its first write-open).
+OLDEST_VERSION = 1
 APPLICATION_ID = 0x50414C50
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
@@ -80,6 +108,33 @@ CREATE TABLE events (
 CREATE TABLE locks (session_id TEXT PRIMARY KEY, pid INTEGER NOT NULL, host TEXT NOT NULL, t REAL NOT NULL);
 """
 
+#: ``{version: statements}`` taking a log from ``version - 1`` to ``version``.
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    2: ("ALTER TABLE measurements ADD COLUMN chain TEXT",),
+}
+
+
+def create_schema(con: sqlite3.Connection, version: int = SCHEMA_VERSION) -> None:
+    """Create the tables of schema ``version`` on ``con`` (in the caller's transaction)."""
+    for stmt in SCHEMA.strip().split(";"):
+        if stmt.strip():
+            con.execute(stmt)
+    for v in range(2, version + 1):
+        for stmt in MIGRATIONS[v]:
+            con.execute(stmt)
+
+
+@functools.cache
+def expected_objects(version: int = SCHEMA_VERSION) -> frozenset[tuple[str, str, str, str | None]]:
+    """``(type, name, tbl_name, sql)`` of every ``sqlite_master`` entry a palpate log of
+    schema ``version`` holds (tables and their automatic indexes, nothing else)."""
+    con = sqlite3.connect(":memory:")
+    try:
+        create_schema(con, version)
+        return frozenset(con.execute("SELECT type, name, tbl_name, sql FROM sqlite_master").fetchall())
+    finally:
+        con.close()
+
 
 
 def code_hash() -> str:
@@ -135,7 +190,9 @@ class MeasurementRow:
 class SessionInfo:
     """A session's header: id, kind (``adaptive``, ``raster``, ``recording``), creation
     time (s since the epoch), its spec (JSON), code hash, status (``created``, ``running``,
-    ``interrupted``, ``complete``), reason, number of measurements, registered plane."""
+    ``interrupted``, ``complete``; a ``running`` session whose writer is gone reads
+    ``interrupted``), reason, number of measurements, registered plane, and ``integrity``:
+    "" when its checksum chain holds, else where it breaks."""
 
     id: str
     kind: str
@@ -146,15 +203,42 @@ class SessionInfo:
     reason: str
     n_measurements: int
     plane: dict[str, Any] | None
+    integrity: str = ""
 
 
 
 _INT_COLUMNS = frozenset({"seq", "iteration", "batch", "waypoint", "valid"})
 
 
+def _canonical(values: Sequence[Any]) -> bytes:
+    """A stored row's :data:`COLUMNS` values as canonical bytes (integers as integers,
+    reals as their exact ``repr``); ``ValueError``/``TypeError`` for a value of the
+    wrong type (text in a number column)."""
+    norm = []
+    for c, v in zip(COLUMNS, values, strict=True):
+        if v is None:
+            norm.append(None)
+        elif isinstance(v, str | bytes):
+            raise TypeError(f"column {c} holds text {v[:20]!r}")
+        else:
+            norm.append(int(v) if c in _INT_COLUMNS else float(v))
+    return repr(tuple(norm)).encode()
+
+
 def row_digest(values: Sequence[Any]) -> str:
     """A 64-bit digest of a stored row's :data:`COLUMNS` values (as SQLite returns them)."""
-    norm = tuple(None if v is None else int(v) if c in _INT_COLUMNS else float(v) for c, v in zip(COLUMNS, values, strict=True))
-    return hashlib.blake2b(repr(norm).encode(), digest_size=8).hexdigest()
+    return hashlib.blake2b(_canonical(values), digest_size=8).hexdigest()
+
+
+def chain_seed(session_id: str, kind: str, created: float, spec: str, code: str) -> str:
+    """The digest a session's checksum chain starts from: its header as stored (the
+    spec's JSON text as it is in the log)."""
+    head = repr(("palpate-chain-1", str(session_id), str(kind), float(created), str(spec), str(code))).encode()
+    return hashlib.blake2b(head, digest_size=16).hexdigest()
+
+
+def chain_link(previous: str, values: Sequence[Any]) -> str:
+    """The ``chain`` digest of a row (its :data:`COLUMNS` values) after ``previous``."""
+    return hashlib.blake2b(previous.encode() + b"|" + _canonical(values), digest_size=16).hexdigest()
 
 

@@ -30,6 +30,26 @@ row; fsynced when ``synchronous="FULL"``), compared with the log at every open (
 log lost its write-ahead log: N acknowledged samples missing"), and a mark in the main
 file (checkpointed) that the log is open for writing, so a log copied without its
 ``-wal`` and journal still refuses to open when it was not closed cleanly.
+
+**What is safe to open is opened (L5).** Every open-time check reads the log as SQLite
+does, main file plus ``-wal``, so a log stopped by a full disk (a checkpoint cut short
+leaves the main file alone unreadable) opens again once there is room, and resumes. A
+log on read-only storage (a read-only file, directory or file system, or a copy without
+its ``-wal``/``-shm`` on read-only media) opens read-only, with a note in :attr:`notes`,
+and refuses to be written with a message that says it is read-only, never "corrupt".
+
+**Tamper evidence.** Every measurement row carries a checksum chained to the previous
+one (:mod:`palpate.runs.schema`); every open walks every session's chain. A session whose
+chain breaks is listed in :attr:`SessionStore.tampered` with its first bad row; a
+read-only open still lists it and reads the other sessions, but :meth:`rows` (export,
+show, replay) refuses it unless the log was opened with ``salvage``; a writable open
+refuses the whole log. A log whose schema holds objects palpate did not create (a
+trigger, a view, an extra table or index) is refused before any write. A log of schema
+version 1 (no checksums) opens; its chain is computed at its first writable open, which
+says so in :attr:`notes` and in a ``migrated`` event of each session.
+
+**Honest status.** A session stored as ``running`` whose writer's lock is stale (no
+lock, or its process on this host is gone) is reported ``interrupted``.
 """
 
 
@@ -52,16 +72,20 @@ import numpy as np
 
 from palpate.errors import ConfigError, StoreError
 from palpate.runs.export import export_csv, export_parquet
-from palpate.runs.integrity import OpenChecks, corrupt
+from palpate.runs.integrity import ChainBreak, OpenChecks, corrupt, verify_chains
 from palpate.runs.journal import MAX_PENDING, AckJournal, BufferStatus
+from palpate.runs.outputs import check_session_id, log_files
 from palpate.runs.schema import (
     APPLICATION_ID,
     COLUMNS,
-    SCHEMA,
+    MIGRATIONS,
     SCHEMA_VERSION,
     MeasurementRow,
     SessionInfo,
+    chain_link,
+    chain_seed,
     code_hash,
+    create_schema,
     row_digest,
 )
 
@@ -124,6 +148,14 @@ class SessionStore(OpenChecks):
         self.acks_path = Path(str(self.path) + "-acks")
         #: What the open found wrong and let pass (``salvage`` or ``accept_missing``).
         self.problems: list[str] = []
+        #: What the open did or found that a user should hear (read-only storage, a
+        #: migration, a session that fails its checksums), one line each.
+        self.notes: list[str] = []
+        #: Sessions whose checksum chain breaks, with the first bad row (:class:`ChainBreak`).
+        self.tampered: dict[str, ChainBreak] = {}
+        self.salvage = salvage
+        self._version = SCHEMA_VERSION
+        self._tips: dict[str, tuple[int, str]] = {}
         self._pid = os.getpid()
         self._locks: set[str] = set()
         self._pending: dict[str, list[MeasurementRow]] = {}
@@ -139,22 +171,45 @@ class SessionStore(OpenChecks):
         journal = _AckJournal.read(self.acks_path)
         wal_present = Path(str(self.path) + "-wal").exists()
         log_id = self._check_files(exists, journal, wal_present, accept=accept_missing or salvage)
+        ro_storage = exists and _readonly_storage(self.path)
+        if ro_storage and not readonly:
+            raise StoreError(
+                f"session log {str(self.path)!r} is on read-only storage (a read-only file, directory or file system): "
+                "it can be listed, shown and exported, not run or resumed; copy it somewhere writable to go on"
+            )
         if exists:
             # Every check runs on a read-only connection, so a log that is refused is
             # left as it was (a read-write connection would checkpoint, and delete a
             # -wal it does not accept, when it closes).
-            check = self._connect(readonly=True, busy_timeout=busy_timeout)
+            check = self._connect(readonly=True, busy_timeout=busy_timeout, storage_ro=ro_storage, wal_present=wal_present)
             try:
-                self._check_schema(check)
+                self._version = self._check_schema(check)
                 self._check_wal_owner(check, log_id)
                 if journal is not None and wal_present:
                     self._check_acks(check, journal[1], "", accept=accept_missing or salvage)
+                if self._version >= 2:
+                    self.tampered = verify_chains(check)
+                elif readonly:
+                    self.notes.append(
+                        f"session log {str(self.path)!r} is of schema version {self._version} (no checksums): opened "
+                        "read-only, its rows not verified; a writable open computes their checksums"
+                    )
             except sqlite3.DatabaseError as exc:
                 check.close()
                 raise corrupt(self.path, str(exc)) from exc
             except StoreError:
                 check.close()
                 raise
+            for b in self.tampered.values():
+                self.notes.append(f"session log {str(self.path)!r}: {b.describe()}")
+            if self.tampered and not readonly:
+                check.close()
+                first = next(iter(self.tampered.values()))
+                raise StoreError(
+                    f"session log tampered or corrupted: {str(self.path)!r}: {first.describe()}"
+                    + (f" (and {len(self.tampered) - 1} more session(s))" if len(self.tampered) > 1 else "")
+                    + "; nothing was written. Open it read-only (list, show, export) to read the intact sessions"
+                )
             if readonly:
                 self._db = check
                 return
@@ -177,14 +232,43 @@ class SessionStore(OpenChecks):
                 self._journal.close()
             raise
 
-    def _connect(self, *, readonly: bool, busy_timeout: float) -> sqlite3.Connection:
+    def _connect(
+        self, *, readonly: bool, busy_timeout: float, storage_ro: bool = False, wal_present: bool = True
+    ) -> sqlite3.Connection:
+        """A connection; read-only ones on read-only storage without a ``-wal`` read the
+        main file as it is (SQLite's ``immutable``: it needs no ``-shm``)."""
         try:
             if readonly:
-                uri = f"file:{quote(str(self.path.resolve()))}?mode=ro"
-                return sqlite3.connect(uri, uri=True, timeout=busy_timeout, isolation_level=None)
+                base = f"file:{quote(str(self.path.resolve()))}?mode=ro"
+                con = sqlite3.connect(base, uri=True, timeout=busy_timeout, isolation_level=None)
+                if not storage_ro:
+                    return con
+                try:
+                    con.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+                    self.notes.append(f"session log {str(self.path)!r} is on read-only storage: opened read-only")
+                    return con
+                except sqlite3.OperationalError:
+                    con.close()
+                    if wal_present:
+                        raise
+                con = sqlite3.connect(base + "&immutable=1", uri=True, timeout=busy_timeout, isolation_level=None)
+                self.notes.append(
+                    f"session log {str(self.path)!r} is on read-only storage without its -shm: opened read-only as it is"
+                )
+                return con
             return sqlite3.connect(str(self.path), timeout=busy_timeout, isolation_level=None)
         except sqlite3.Error as exc:
+            if readonly and storage_ro:
+                raise StoreError(
+                    f"cannot read session log {str(self.path)!r} on read-only storage: {exc} (its -wal is there but "
+                    "its -shm cannot be created: copy the log, -wal and -shm together somewhere writable)"
+                ) from exc
             raise corrupt(self.path, str(exc)) from exc
+
+    def files(self) -> list[Path]:
+        """The log and its companion files (``-wal``, ``-shm``, ``-journal``, ``-acks``):
+        never an output's target."""
+        return log_files(self.path)
 
     @classmethod
     def open_readonly(cls, path: str | os.PathLike[str], *, salvage: bool = False) -> SessionStore:
@@ -194,9 +278,12 @@ class SessionStore(OpenChecks):
         return cls(path, readonly=True, salvage=salvage)
 
     def _open_for_writing(self, log_id: str | None, journal: tuple[str, dict[str, tuple[int, int, str]]] | None, *, fsync: bool) -> None:
-        """Give the log an id, mark it open for writing in the main file (checkpointed),
-        and open its journal (starting it over after ``accept_missing``)."""
+        """Give the log an id, migrate an older schema, mark it open for writing in the
+        main file (checkpointed), and open its journal (starting it over after
+        ``accept_missing``)."""
         with self._tx() as db:
+            if self._version < SCHEMA_VERSION:
+                self._migrate(db)
             if log_id is None:
                 log_id = uuid.uuid4().hex
                 db.execute("INSERT OR REPLACE INTO meta VALUES ('log_id', ?)", (log_id,))
@@ -218,12 +305,44 @@ class SessionStore(OpenChecks):
 
     def _create(self) -> None:
         self._db.execute(f"PRAGMA application_id={APPLICATION_ID}")
-        self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         self._db.execute("PRAGMA journal_mode=WAL")
-        script = SCHEMA.replace("CREATE TABLE", "CREATE TABLE IF NOT EXISTS")
-        self._db.executescript(
-            "BEGIN IMMEDIATE;\n" + script + f"\nINSERT OR REPLACE INTO meta VALUES ('schema_version', '{SCHEMA_VERSION}');\n"
-            f"INSERT OR REPLACE INTO meta VALUES ('created', '{time.time()!r}');\nCOMMIT;"
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            create_schema(self._db)
+            self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            self._db.execute("INSERT OR REPLACE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+            self._db.execute("INSERT OR REPLACE INTO meta VALUES ('created', ?)", (repr(time.time()),))
+            self._db.execute("COMMIT")
+        except BaseException:
+            with contextlib.suppress(sqlite3.Error):
+                self._db.execute("ROLLBACK")
+            raise
+        self._version = SCHEMA_VERSION
+
+    def _migrate(self, db: sqlite3.Connection) -> None:
+        """Bring an older log to :data:`SCHEMA_VERSION` (in the caller's transaction):
+        add the checksum column and compute every session's chain from its rows as they
+        are (they were not verifiable before), recorded as a ``migrated`` event."""
+        old = self._version
+        for v in range(old + 1, SCHEMA_VERSION + 1):
+            for stmt in MIGRATIONS[v]:
+                db.execute(stmt)
+        total = 0
+        for sid, kind, created, spec, code in db.execute("SELECT id, kind, created, spec, code_hash FROM sessions").fetchall():
+            prev = chain_seed(sid, kind, created, spec, code)
+            rows = db.execute("SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? ORDER BY seq", (sid,)).fetchall()
+            for r in rows:
+                prev = chain_link(prev, r)
+                db.execute("UPDATE measurements SET chain = ? WHERE session_id = ? AND seq = ?", (prev, sid, r[0]))
+            total += len(rows)
+            msg = f"schema {old} -> {SCHEMA_VERSION}: checksums computed for the {len(rows)} rows as they were"
+            db.execute("INSERT INTO events VALUES (?, ?, 'migrated', ?)", (sid, time.time(), msg))
+        db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        db.execute("INSERT OR REPLACE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        self._version = SCHEMA_VERSION
+        self.notes.append(
+            f"session log {str(self.path)!r} migrated from schema version {old} to {SCHEMA_VERSION}: checksums computed "
+            f"for its {total} existing rows as they are (they could not be verified before)"
         )
 
     # --- plumbing ---------------------------------------------------------------------
@@ -303,7 +422,7 @@ class SessionStore(OpenChecks):
     # --- sessions ---------------------------------------------------------------------
     def create_session(self, kind: str, spec: dict[str, Any], *, session_id: str | None = None) -> str:
         """Create a session of ``kind`` with its JSON ``spec``; returns its id."""
-        sid = session_id or uuid.uuid4().hex[:12]
+        sid = check_session_id(session_id) if session_id is not None else uuid.uuid4().hex[:12]
         text = json.dumps(spec, sort_keys=True, allow_nan=False)
         try:
             with self._tx() as db:
@@ -329,7 +448,29 @@ class SessionStore(OpenChecks):
             known = [x[0] for x in self.db.execute("SELECT id FROM sessions ORDER BY created").fetchall()]
             raise StoreError(f"no session {session_id!r} in {str(self.path)!r}; known: {', '.join(known) or 'none'}")
         n = self.db.execute("SELECT COUNT(*) FROM measurements WHERE session_id = ?", (session_id,)).fetchone()[0]
-        return SessionInfo(r[0], r[1], r[2], json.loads(r[3]), r[4], r[5], r[6], int(n), json.loads(r[7]) if r[7] else None)
+        status, reason = str(r[5]), str(r[6])
+        if status == "running":
+            stale = self._stale_lock(session_id)
+            if stale:
+                status, reason = "interrupted", stale
+        broken = self.tampered.get(session_id)
+        return SessionInfo(
+            r[0], r[1], r[2], json.loads(r[3]), r[4], status, reason, int(n), json.loads(r[7]) if r[7] else None,
+            integrity="" if broken is None else broken.describe(),
+        )
+
+    def _stale_lock(self, session_id: str) -> str:
+        """Why a session stored as ``running`` has no live writer ("" if it has one, or
+        if its writer is on another host and cannot be checked)."""
+        if session_id in self._locks:
+            return ""
+        r = self.db.execute("SELECT pid, host FROM locks WHERE session_id = ?", (session_id,)).fetchone()
+        if r is None:
+            return "its writer stopped without closing it (no lock held)"
+        pid, host = int(r[0]), str(r[1])
+        if host == socket.gethostname() and not _pid_alive(pid):
+            return f"its writer, pid {pid}, is gone (stale lock)"
+        return ""
 
     def set_status(self, session_id: str, status: str, reason: str = "") -> None:
         if status not in ("created", "running", "interrupted", "complete"):
@@ -423,7 +564,7 @@ class SessionStore(OpenChecks):
             )
         try:
             with self._tx() as db:
-                new = sum(self._insert(db, session_id, row) for row in rows)
+                new, tip = self._insert_all(db, session_id, rows)
         except _WriteFailed as exc:
             self._failures += 1
             self._last_error = str(exc.__cause__)
@@ -433,29 +574,51 @@ class SessionStore(OpenChecks):
                 f"{len(rows)} row(s) not acknowledged, held in memory ({self.pending} held, bound {self._max_pending}): "
                 "nothing was dropped; call flush() when the problem is cleared"
             ) from exc
+        self._tips[session_id] = tip
         self._acknowledge(session_id, rows, new)
         return new
 
-    def _insert(self, db: sqlite3.Connection, session_id: str, row: MeasurementRow) -> int:
-        """Insert one row (1) or find it there already, identical (0); a different row
-        with the same seq raises ``StoreError``."""
-        cur = db.execute(
-            "INSERT OR IGNORE INTO measurements (session_id, " + ", ".join(COLUMNS) + ", committed) "
-            "VALUES (?, " + ", ".join("?" * len(COLUMNS)) + ", ?)",
-            (session_id, *row.as_tuple(), time.time()),
-        )
-        if cur.rowcount == 1:
-            return 1
+    def _insert_all(self, db: sqlite3.Connection, session_id: str, rows: Sequence[MeasurementRow]) -> tuple[int, tuple[int, str]]:
+        """Insert ``rows`` in the open transaction, each chained to the one before:
+        (how many were new, the session's new chain tip). The tip is the caller's to keep
+        once the transaction commits."""
+        tip = self._tips[session_id]
+        new = 0
+        for row in rows:
+            n, tip = self._insert(db, session_id, row, tip)
+            new += n
+        return new, tip
+
+    def _insert(self, db: sqlite3.Connection, session_id: str, row: MeasurementRow, tip: tuple[int, str]) -> tuple[int, tuple[int, str]]:
+        """Insert one row after the chain ``tip`` (highest seq, its digest): 1 and the new
+        tip, or 0 and ``tip`` when the identical row is there already; a different row with
+        the same seq, or a new row below the highest stored seq (the chain runs in seq
+        order), raises ``StoreError``."""
+        values = row.as_tuple()
+        if row.seq > tip[0]:
+            link = chain_link(tip[1], values)
+            cur = db.execute(
+                "INSERT OR IGNORE INTO measurements (session_id, " + ", ".join(COLUMNS) + ", committed, chain) "
+                "VALUES (?, " + ", ".join("?" * len(COLUMNS)) + ", ?, ?)",
+                (session_id, *values, time.time(), link),
+            )
+            if cur.rowcount == 1:
+                return 1, (row.seq, link)
         old = db.execute(
             "SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? AND seq = ?",
             (session_id, row.seq),
         ).fetchone()
-        if not _same(old, row.as_tuple(), skip=(1,)):
+        if old is None:
+            raise StoreError(
+                f"session {session_id}: measurement seq {row.seq} is new but below the highest stored seq {tip[0]} "
+                "(rows are appended in seq order); nothing was written"
+            )
+        if not _same(old, values, skip=(1,)):
             raise StoreError(
                 f"session {session_id}: measurement seq {row.seq} is already stored with different values "
                 "(a replay diverged from the log); nothing was written"
             )
-        return 0
+        return 0, tip
 
     def _hold(self, session_id: str, rows: list[MeasurementRow]) -> None:
         """Put ``rows`` in the buffer, or refuse them all (``StoreError``) past its bound."""
@@ -496,7 +659,7 @@ class SessionStore(OpenChecks):
             self._require_lock(sid)
             try:
                 with self._tx() as db:
-                    new = sum(self._insert(db, sid, row) for row in rows)
+                    new, tip = self._insert_all(db, sid, rows)
             except _WriteFailed as exc:
                 self._failures += 1
                 self._last_error = str(exc.__cause__)
@@ -505,20 +668,26 @@ class SessionStore(OpenChecks):
                     f"(bound {self._max_pending}), none acknowledged"
                 ) from exc
             del self._pending[sid]
+            self._tips[sid] = tip
             self._flushed += len(rows)
             self._acknowledge(sid, rows, new)
             done.extend((sid, r.seq) for r in rows)
         return done
 
     def _ack_state(self, session_id: str) -> None:
-        """Load a session's acknowledged state (rows, highest seq, its digest) from the log."""
+        """Load a session's acknowledged state (rows, highest seq, its digest) and its
+        checksum chain's tip from the log."""
         n, q = self.db.execute("SELECT COUNT(*), MAX(seq) FROM measurements WHERE session_id = ?", (session_id,)).fetchone()
         d = ""
         if q is not None:
             row = self.db.execute(
-                "SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? AND seq = ?", (session_id, q)
+                "SELECT " + ", ".join(COLUMNS) + ", chain FROM measurements WHERE session_id = ? AND seq = ?", (session_id, q)
             ).fetchone()
-            d = row_digest(row)
+            d = row_digest(row[:-1])
+            self._tips[session_id] = (int(q), str(row[-1]))
+        else:
+            h = self.db.execute("SELECT id, kind, created, spec, code_hash FROM sessions WHERE id = ?", (session_id,)).fetchone()
+            self._tips[session_id] = (-1, chain_seed(*h))
         self._acked[session_id] = (int(n), -1 if q is None else int(q), d)
 
     def _acknowledge(self, session_id: str, rows: list[MeasurementRow], new: int) -> None:
@@ -533,7 +702,15 @@ class SessionStore(OpenChecks):
         self._journal.record(session_id, n + new, q, d)
 
     def rows(self, session_id: str) -> list[MeasurementRow]:
-        """All measurements of a session in seq order."""
+        """All measurements of a session in seq order. A session whose checksum chain
+        breaks (:attr:`tampered`) raises ``StoreError`` naming its first bad row, unless
+        the log was opened with ``salvage`` (then every row is returned as stored)."""
+        broken = self.tampered.get(session_id)
+        if broken is not None and not self.salvage:
+            raise StoreError(
+                f"{broken.describe()}: its rows are not used (open the log with salvage to read them as stored); "
+                "the other sessions of the log are intact"
+            )
         cur = self.db.execute(
             "SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? ORDER BY seq", (session_id,)
         )
@@ -573,6 +750,16 @@ def _same(old: Sequence[Any] | None, new: Sequence[Any], *, skip: tuple[int, ...
         if a != b and not (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)):
             return False
     return True
+
+
+def _readonly_storage(path: Path) -> bool:
+    """Whether the log at ``path`` cannot be written: a read-only file system (checked
+    first: it stops root too), or a file or directory without write permission."""
+    parent = path.resolve().parent
+    with contextlib.suppress(OSError, AttributeError):
+        if os.statvfs(parent).f_flag & os.ST_RDONLY:
+            return True
+    return not os.access(path, os.W_OK) or not os.access(parent, os.W_OK)
 
 
 def _pid_alive(pid: int) -> bool:
