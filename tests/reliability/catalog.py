@@ -224,6 +224,25 @@ FIGURES: tuple[Figure, ...] = (
            ("L2", "G6")),
     Figure("durability", "io_silent_loss", "I/O-error injections with silent data loss", "count", ZERO, ("L3",),
            classes=("disk full", "I/O error")),
+    Figure("durability", "full_disk_acked_lost", "acknowledged measurements lost when a real file system fills "
+           "(tmpfs), reopened by a new process", "count", ZERO, ("L3", "L5"), classes=("store", "session run"),
+           reasons={"session run": "the `session run` variant is in the long run (-m long)"}),
+    Figure("durability", "full_disk_resumes_equal", "sessions stopped by a full file system and finished in a new process "
+           "equal to the uninterrupted run / tried", "count", ALL, ("L2", "L3"), classes=("store", "session run"),
+           reasons={"session run": "the `session run` variant is in the long run (-m long)"}),
+    # --- log integrity (L5) ----------------------------------------------------------------------
+    Figure("log_integrity", "tamper_detected", "flipped bits and edited rows that changed a stored measurement, "
+           "detected at open / tried", "count", ALL, ("L5",), classes=("bit flip", "edited row", "deleted row")),
+    Figure("log_integrity", "crafted_schema_refused", "crafted logs (trigger, view, extra table or index) refused "
+           "before any write / tried", "count", ALL, ("L5",)),
+    Figure("log_integrity", "readonly_opened", "read-only copies (read-only file system, without -wal/-shm) opened "
+           "read-only for list, show and export / tried", "count", ALL, ("L5",)),
+    Figure("log_integrity", "inputs_destroyed", "exports or figures that replaced, truncated or deleted the log, "
+           "a file of it or an older output", "count", ZERO, ("L5", "C3")),
+    Figure("log_integrity", "formula_cells_unescaped", "CSV text cells starting with = + - @ tab CR exported "
+           "unescaped", "count", ZERO, ("L5",)),
+    Figure("log_integrity", "killed_shown_running", "sessions killed with SIGKILL that `session list` shows as "
+           "running", "count", ZERO, ("L2",)),
     # --- configuration and CLI (C1, C2) ------------------------------------------------------------
     Figure("config_cli", "configs_rejected", "malformed configs rejected before connecting to hardware / tried",
            "count", ALL, ("C1", "C2"),

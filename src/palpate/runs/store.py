@@ -411,8 +411,14 @@ class SessionStore(OpenChecks):
     def __enter__(self) -> SessionStore:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # An error is on its way out: it is the one to see (a log that could not take a
+        # commit already said its rows are held, not acknowledged); closing says it again.
+        with contextlib.suppress(StoreError):
+            self.close()
 
     def integrity_check(self) -> str:
         """``PRAGMA integrity_check`` ('ok' when sound)."""
