@@ -159,6 +159,8 @@ class OpenChecks:
         for sid, (n, q, d) in acked.items():
             cnt = int(con.execute("SELECT COUNT(*) FROM measurements WHERE session_id = ?", (sid,)).fetchone()[0])
             row = con.execute("SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? AND seq = ?", (sid, q)).fetchone()
+            if (cnt < n or row is None or _digest_or_none(row) != d) and verify_chains(con, only=sid):
+                continue  # rows edited or deleted, not lost: the chain check reports it
             if cnt < n:
                 missing += n - cnt
                 short.append(f"session {sid}: {n} acknowledged, {cnt} in the log")
@@ -239,11 +241,19 @@ class ChainBreak:
         return f"session {self.session_id}: {where} fails its checksum ({self.why}); rows before it are intact"
 
 
-def verify_chains(con: sqlite3.Connection) -> dict[str, ChainBreak]:
-    """Walk every session's measurements in seq order and recompute the chain; return
-    the first break of each session whose chain does not hold (empty when all do)."""
+_TEXT_TEST = tuple(f"typeof({c}) IN ('text', 'blob')" for c in COLUMNS)
+
+
+def verify_chains(con: sqlite3.Connection, *, only: str | None = None) -> dict[str, ChainBreak]:
+    """Walk every session's measurements (or session ``only``'s) in seq order and
+    recompute the chain; return the first break of each session whose chain does not
+    hold (empty when all do; a log without the ``chain`` column has none to check)."""
     breaks: dict[str, ChainBreak] = {}
-    heads = con.execute("SELECT id, kind, created, spec, code_hash FROM sessions").fetchall()
+    cols = {r[1] for r in con.execute("PRAGMA table_info(measurements)")}
+    if "chain" not in cols:
+        return breaks
+    heads = con.execute("SELECT id, kind, created, spec, code_hash FROM sessions" + (" WHERE id = ?" if only else ""),
+                        (only,) if only else ()).fetchall()
     known = set()
     for sid, kind, created, spec, code in heads:
         known.add(sid)
@@ -252,21 +262,22 @@ def verify_chains(con: sqlite3.Connection) -> dict[str, ChainBreak]:
         except (TypeError, ValueError) as exc:
             breaks[str(sid)] = ChainBreak(str(sid), -1, f"header unreadable: {exc}")
             continue
+        text = con.execute(
+            "SELECT MIN(seq) FROM measurements WHERE session_id = ? AND (" + " OR ".join(_TEXT_TEST) + ")", (sid,)
+        ).fetchone()[0]
         cur = con.execute("SELECT " + ", ".join(COLUMNS) + ", chain FROM measurements WHERE session_id = ? ORDER BY seq", (sid,))
-        for r in cur:
-            seq = r[0]
-            try:
-                link = chain_link(prev, r[:-1])
-            except (TypeError, ValueError) as exc:
-                breaks[str(sid)] = ChainBreak(str(sid), _as_int(seq), f"a value of the wrong type: {exc}")
+        for r in cur.fetchall():
+            if text is not None and r[0] == text:
+                breaks[str(sid)] = ChainBreak(str(sid), _as_int(r[0]), "text in a number column")
                 break
+            link = chain_link(prev, r[:-1])
             if r[-1] != link:
                 why = "no checksum" if r[-1] is None else "edited, corrupted, inserted or deleted row"
-                breaks[str(sid)] = ChainBreak(str(sid), _as_int(seq), why)
+                breaks[str(sid)] = ChainBreak(str(sid), _as_int(r[0]), why)
                 break
             prev = link
     for (sid,) in con.execute("SELECT DISTINCT session_id FROM measurements"):
-        if sid not in known:
+        if sid not in known and only is None:
             breaks[str(sid)] = ChainBreak(str(sid), -1, "measurements of a session that does not exist")
     return breaks
 

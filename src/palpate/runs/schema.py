@@ -6,8 +6,8 @@ and ``user_version`` :data:`SCHEMA_VERSION`; :data:`SCHEMA` creates its tables a
 same way, so every log of a version has the same schema text: :func:`expected_objects`).
 
 **The checksum chain.** Every measurement row carries ``chain``, a BLAKE2b digest (128
-bits, hex) of the row's :data:`COLUMNS` values and the previous row's ``chain`` in seq
-order; the first row's previous digest is :func:`chain_seed` of the session's header
+bits, hex) of the row's :data:`COLUMNS` values (exact binary doubles) and the previous
+row's ``chain`` in seq order; the first row's previous digest is :func:`chain_seed` of the session's header
 (id, kind, creation time, spec, code hash). Editing, deleting or reordering a row, a
 flipped bit in a value, or an edited header breaks the chain from that row on. The chain
 is not keyed: it is evidence against accidents and careless edits, not against someone
@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
+import pickle
 import sqlite3
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ __all__ = [
     "row_digest",
     "chain_seed",
     "chain_link",
+    "canonical_values",
     "expected_objects",
     "create_schema",
 ]
@@ -210,11 +212,11 @@ class SessionInfo:
 _INT_COLUMNS = frozenset({"seq", "iteration", "batch", "waypoint", "valid"})
 
 
-def _canonical(values: Sequence[Any]) -> bytes:
-    """A stored row's :data:`COLUMNS` values as canonical bytes (integers as integers,
-    reals as their exact ``repr``); ``ValueError``/``TypeError`` for a value of the
-    wrong type (text in a number column)."""
-    norm = []
+def canonical_values(values: Sequence[Any]) -> tuple[Any, ...]:
+    """A row's :data:`COLUMNS` values as SQLite stores and returns them (integers in the
+    integer columns, floats in the real ones, None); ``TypeError``/``ValueError`` for a
+    value of the wrong type (text in a number column)."""
+    norm: list[Any] = []
     for c, v in zip(COLUMNS, values, strict=True):
         if v is None:
             norm.append(None)
@@ -222,12 +224,12 @@ def _canonical(values: Sequence[Any]) -> bytes:
             raise TypeError(f"column {c} holds text {v[:20]!r}")
         else:
             norm.append(int(v) if c in _INT_COLUMNS else float(v))
-    return repr(tuple(norm)).encode()
+    return tuple(norm)
 
 
 def row_digest(values: Sequence[Any]) -> str:
     """A 64-bit digest of a stored row's :data:`COLUMNS` values (as SQLite returns them)."""
-    return hashlib.blake2b(_canonical(values), digest_size=8).hexdigest()
+    return hashlib.blake2b(repr(canonical_values(values)).encode(), digest_size=8).hexdigest()
 
 
 def chain_seed(session_id: str, kind: str, created: float, spec: str, code: str) -> str:
@@ -238,7 +240,9 @@ def chain_seed(session_id: str, kind: str, created: float, spec: str, code: str)
 
 
 def chain_link(previous: str, values: Sequence[Any]) -> str:
-    """The ``chain`` digest of a row (its :data:`COLUMNS` values) after ``previous``."""
-    return hashlib.blake2b(previous.encode() + b"|" + _canonical(values), digest_size=16).hexdigest()
+    """The ``chain`` digest of a row after ``previous``: its :data:`COLUMNS` values as
+    SQLite returns them (a new row's through :func:`canonical_values`), serialized
+    exactly (pickle protocol 4: doubles as their 8 bytes; written, never read back)."""
+    return hashlib.blake2b(previous.encode() + b"|" + pickle.dumps(tuple(values), protocol=4), digest_size=16).hexdigest()
 
 

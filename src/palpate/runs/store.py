@@ -82,6 +82,7 @@ from palpate.runs.schema import (
     SCHEMA_VERSION,
     MeasurementRow,
     SessionInfo,
+    canonical_values,
     chain_link,
     chain_seed,
     code_hash,
@@ -149,7 +150,8 @@ class SessionStore(OpenChecks):
         #: What the open found wrong and let pass (``salvage`` or ``accept_missing``).
         self.problems: list[str] = []
         #: What the open did or found that a user should hear (read-only storage, a
-        #: migration, a session that fails its checksums), one line each.
+        #: migration, a log without checksums), one line each; sessions that fail their
+        #: checksums are in :attr:`tampered`.
         self.notes: list[str] = []
         #: Sessions whose checksum chain breaks, with the first bad row (:class:`ChainBreak`).
         self.tampered: dict[str, ChainBreak] = {}
@@ -200,8 +202,6 @@ class SessionStore(OpenChecks):
             except StoreError:
                 check.close()
                 raise
-            for b in self.tampered.values():
-                self.notes.append(f"session log {str(self.path)!r}: {b.describe()}")
             if self.tampered and not readonly:
                 check.close()
                 first = next(iter(self.tampered.values()))
@@ -602,7 +602,7 @@ class SessionStore(OpenChecks):
         order), raises ``StoreError``."""
         values = row.as_tuple()
         if row.seq > tip[0]:
-            link = chain_link(tip[1], values)
+            link = chain_link(tip[1], canonical_values(values))
             cur = db.execute(
                 "INSERT OR IGNORE INTO measurements (session_id, " + ", ".join(COLUMNS) + ", committed, chain) "
                 "VALUES (?, " + ", ".join("?" * len(COLUMNS)) + ", ?, ?)",
