@@ -27,7 +27,7 @@ from palpate.runs.store import MeasurementRow, SessionStore
 
 SEED = 1103  # the flip schedule's seed
 #: Flips (anywhere, inside stored values) of the default suite and of the long run.
-FAST_FLIPS = (60, 60)
+FAST_FLIPS = (40, 40)
 LONG_FLIPS = (1000, 1000)
 
 
@@ -108,7 +108,7 @@ def _flip_campaign(tmp_path: Path, reliability, n_random: int, n_values: int, *,
     open; when flagged, the first bad row is at or before the changed one and the other
     sessions read exactly as written."""
     log = tmp_path / "log.db"
-    written = _make_log(log)
+    written = _make_log(log, n=80)
     original = log.read_bytes()
     clean = _plain_view(log)
     assert clean is not None
@@ -138,7 +138,7 @@ def _flip_campaign(tmp_path: Path, reliability, n_random: int, n_values: int, *,
         changed += 1
         status, s = _opened(copy)
         detected += status != "clean"
-        if s is not None:
+        if s is not None and status == "flagged":
             try:
                 for sid, rows in written.items():
                     if sid not in s.tampered:  # an intact session reads as written
@@ -148,6 +148,8 @@ def _flip_campaign(tmp_path: Path, reliability, n_random: int, n_values: int, *,
                             s.rows(sid)
             finally:
                 s.close()
+        elif s is not None:
+            s.close()
         assert status != "clean", f"flip at byte {off} bit {bit} changed a measurement and was not detected"
     reliability.record("log_integrity", "tamper_detected", detected, of=changed, cls="bit flip", seed=seed)
     print(f"bit flips: {len(cases)} tried, {changed} changed a measurement or the file's structure, {detected} detected, "

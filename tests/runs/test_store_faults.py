@@ -313,6 +313,8 @@ def test_a_run_stopped_by_a_full_disk_resumes_in_process_to_the_uninterrupted_re
     execute(store, sid, on_commit=acked.append)
     assert acked == list(range(len(want)))  # the held sample acknowledged once flushed, then the rest
     assert values(store, sid) == want and store.info(sid).status == "complete"
+    ts = [r.t for r in store.rows(sid)]  # the resumed robot's clock restarts; the stored time goes on
+    assert all(b >= a for a, b in zip(ts, ts[1:], strict=False)), "t went backwards at the resume"
     assert store.buffer.flushed == 1 and store.buffer.refused == 0
     # The small status and event rows still fitted (free space on existing pages): the log
     # says how the robot stopped (a store fault: hold only) and why.
