@@ -74,7 +74,7 @@ def test_a_missing_directory_is_an_error_and_is_not_created(tmp_path: Path) -> N
 
 
 @pytest.mark.hazard("L5", "C3")
-@pytest.mark.parametrize("target", ["log", "wal", "acks", "symlink", "hardlink", "other-db", "relative"])
+@pytest.mark.parametrize("target", ["log", "wal", "acks", "stop-file", "symlink", "hardlink", "other-db", "relative"])
 def test_export_onto_the_log_or_any_of_its_files_is_refused(tmp_path: Path, log: Path, target: str, reliability, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     with SessionStore(log) as s:  # an open writer: its -wal and -shm exist
         s.acquire("s0")
@@ -85,6 +85,9 @@ def test_export_onto_the_log_or_any_of_its_files_is_refused(tmp_path: Path, log:
             out = Path(str(log) + "-wal")
         elif target == "acks":
             out = Path(str(log) + "-acks")
+        elif target == "stop-file":  # the live view's stop request, beside the log
+            out = Path(str(log) + ".s0.stop")
+            out.write_text("operator\n")
         elif target == "symlink":
             out = tmp_path / "link.csv"
             out.symlink_to(log)

@@ -371,9 +371,11 @@ def watch_cmd(db: Path, session_id: str, port: int, seconds: float | None) -> No
 def report_cmd(db: Path, session_id: str, output: Path) -> None:
     """Write one self-contained HTML report of a session (figures inline)."""
     from palpate.live.report import write_report
+    from palpate.runs.outputs import atomic_output
 
-    with _open(db, create=False, readonly=True) as store:
-        write_report(store, session_id, output)
+    output = _output(output, session_id, ".html", db)
+    with _open(db, create=False, readonly=True) as store, atomic_output(output, protect=store.files()) as tmp:
+        write_report(store, session_id, tmp)
     click.echo(f"wrote {output}")
 
 

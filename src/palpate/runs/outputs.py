@@ -62,12 +62,17 @@ def _same_file(a: Path, b: Path) -> bool:
     return os.path.realpath(a) == os.path.realpath(b)
 
 
+def _same_dir(a: Path, b: Path) -> bool:
+    return os.path.realpath(a or ".") == os.path.realpath(b or ".")
+
+
 def check_output_path(path: str | os.PathLike[str], *, protect: Iterable[str | os.PathLike[str]] = ()) -> Path:
     """Validate an output file before anything is computed or written; returns it.
 
     Refused (``ConfigError``, one line): a missing directory (not created), a directory,
     any file of ``protect`` (compared by :func:`os.path.samefile` and by real path, so a
-    symlink or a hard link to the log is caught too), and an existing SQLite database (a
+    symlink or a hard link to the log is caught too) or named after one of them beside it
+    (``<log>.<id>.stop``, ``<log>-acks.rejected-...``), and an existing SQLite database (a
     session log is never overwritten by an export or a figure).
     """
     p = Path(path)
@@ -76,9 +81,12 @@ def check_output_path(path: str | os.PathLike[str], *, protect: Iterable[str | o
         raise ConfigError(f"output directory {str(parent)!r} does not exist (it is not created): create it first")
     if p.is_dir():
         raise ConfigError(f"output {str(p)!r} is a directory; name a file")
-    for q in protect:
-        if _same_file(p, Path(q)):
+    for q in map(Path, protect):
+        if _same_file(p, q):
             raise ConfigError(f"refusing to write {str(p)!r}: it is the session log or one of its files ({str(q)!r})")
+        if p.name.startswith((q.name + ".", q.name + "-")) and _same_dir(p.parent, q.parent):
+            # named after the log, beside it: a companion (a stop request, a set-aside journal)
+            raise ConfigError(f"refusing to write {str(p)!r}: it is named after the session log {str(q)!r}, beside it")
     if p.is_file():
         try:
             with open(p, "rb") as f:
