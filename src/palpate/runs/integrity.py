@@ -14,6 +14,8 @@ own, as after a checkpoint cut short by a full disk, the journal's log id stands
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +48,11 @@ class OpenChecks:
 
     path: Path
     acks_path: Path
+    readonly: bool
     problems: list[str]
+    notes: list[str]
+    tampered: dict[str, ChainBreak]
+    _version: int
     _affected: set[str]
 
     def _check_files(
@@ -187,6 +193,93 @@ class OpenChecks:
         self.problems.append(msg)
 
     # --- opening ---------------------------------------------------------------------
+    def _check_existing(
+        self,
+        log_id: str | None,
+        journal: tuple[str, dict[str, tuple[int, int, str]]] | None,
+        wal_present: bool,
+        ro_storage: bool,
+        *,
+        accept: bool,
+        busy_timeout: float,
+    ) -> sqlite3.Connection:
+        """The checks through SQLite (main file plus ``-wal``), on a read-only connection,
+        which is returned: a log that is refused is left as it was (a read-write
+        connection would checkpoint, and delete a -wal it does not accept, when it
+        closes). A writable open of a log whose chain breaks is refused here."""
+        check = self._connect(readonly=True, busy_timeout=busy_timeout, storage_ro=ro_storage, wal_present=wal_present)
+        try:
+            self._version = self._check_schema(check)
+            self._check_wal_owner(check, log_id)
+            if journal is not None and wal_present:
+                self._check_acks(check, journal[1], "", accept=accept)
+            if self._version >= 2:
+                self.tampered = verify_chains(check)
+            elif self.readonly:
+                self.notes.append(
+                    f"session log {str(self.path)!r} is of schema version {self._version} (no checksums): opened "
+                    "read-only, its rows not verified; a writable open computes their checksums"
+                )
+        except sqlite3.DatabaseError as exc:
+            check.close()
+            raise corrupt(self.path, str(exc)) from exc
+        except StoreError:
+            check.close()
+            raise
+        if self.tampered and not self.readonly:
+            check.close()
+            first = next(iter(self.tampered.values()))
+            raise StoreError(
+                f"session log tampered or corrupted: {str(self.path)!r}: {first.describe()}"
+                + (f" (and {len(self.tampered) - 1} more session(s))" if len(self.tampered) > 1 else "")
+                + "; nothing was written. Open it read-only (list, show, export) to read the intact sessions"
+            )
+        return check
+
+    def _on_readonly_storage(self, *, readonly: bool) -> bool:
+        """Whether the log is on read-only storage; a writable open of such a log is
+        refused, saying so (never "corrupt")."""
+        ro = _readonly_storage(self.path)
+        if ro and not readonly:
+            raise StoreError(
+                f"session log {str(self.path)!r} is on read-only storage (a read-only file, directory or file system): "
+                "it can be listed, shown and exported, not run or resumed; copy it somewhere writable to go on"
+            )
+        return ro
+
+    def _connect(
+        self, *, readonly: bool, busy_timeout: float, storage_ro: bool = False, wal_present: bool = True
+    ) -> sqlite3.Connection:
+        """A connection; read-only ones on read-only storage without a ``-wal`` read the
+        main file as it is (SQLite's ``immutable``: it needs no ``-shm``)."""
+        try:
+            if readonly:
+                base = f"file:{quote(str(self.path.resolve()))}?mode=ro"
+                con = sqlite3.connect(base, uri=True, timeout=busy_timeout, isolation_level=None)
+                if not storage_ro:
+                    return con
+                try:
+                    con.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+                    self.notes.append(f"session log {str(self.path)!r} is on read-only storage: opened read-only")
+                    return con
+                except sqlite3.OperationalError:
+                    con.close()
+                    if wal_present:
+                        raise
+                con = sqlite3.connect(base + "&immutable=1", uri=True, timeout=busy_timeout, isolation_level=None)
+                self.notes.append(
+                    f"session log {str(self.path)!r} is on read-only storage without its -shm: opened read-only as it is"
+                )
+                return con
+            return sqlite3.connect(str(self.path), timeout=busy_timeout, isolation_level=None)
+        except sqlite3.Error as exc:
+            if readonly and storage_ro:
+                raise StoreError(
+                    f"cannot read session log {str(self.path)!r} on read-only storage: {exc} (its -wal is there but "
+                    "its -shm cannot be created: copy the log, -wal and -shm together somewhere writable)"
+                ) from exc
+            raise corrupt(self.path, str(exc)) from exc
+
     def _check_header(self) -> None:
         try:
             with open(self.path, "rb") as f:
@@ -280,6 +373,16 @@ def verify_chains(con: sqlite3.Connection, *, only: str | None = None) -> dict[s
         if sid not in known and only is None:
             breaks[str(sid)] = ChainBreak(str(sid), -1, "measurements of a session that does not exist")
     return breaks
+
+
+def _readonly_storage(path: Path) -> bool:
+    """Whether the log at ``path`` cannot be written: a read-only file system (checked
+    first: it stops root too), or a file or directory without write permission."""
+    parent = path.resolve().parent
+    with contextlib.suppress(OSError, AttributeError):
+        if os.statvfs(parent).f_flag & os.ST_RDONLY:
+            return True
+    return not os.access(path, os.W_OK) or not os.access(parent, os.W_OK)
 
 
 def _as_int(v: object) -> int:

@@ -43,6 +43,7 @@ __all__ = [
     "canonical_values",
     "expected_objects",
     "create_schema",
+    "migrate",
 ]
 
 SCHEMA_VERSION = 2
@@ -124,6 +125,27 @@ def create_schema(con: sqlite3.Connection, version: int = SCHEMA_VERSION) -> Non
     for v in range(2, version + 1):
         for stmt in MIGRATIONS[v]:
             con.execute(stmt)
+
+
+def migrate(con: sqlite3.Connection, old: int) -> list[tuple[str, int]]:
+    """Bring a log of schema ``old`` to :data:`SCHEMA_VERSION` on ``con`` (in the
+    caller's transaction): run :data:`MIGRATIONS` and compute every session's checksum
+    chain from its rows as they are (they could not be verified before). Returns
+    ``(session, rows chained)`` of each session."""
+    for v in range(old + 1, SCHEMA_VERSION + 1):
+        for stmt in MIGRATIONS[v]:
+            con.execute(stmt)
+    out = []
+    for sid, kind, created, spec, code in con.execute("SELECT id, kind, created, spec, code_hash FROM sessions").fetchall():
+        prev = chain_seed(sid, kind, created, spec, code)
+        rows = con.execute("SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? ORDER BY seq", (sid,)).fetchall()
+        for r in rows:
+            prev = chain_link(prev, r)
+            con.execute("UPDATE measurements SET chain = ? WHERE session_id = ? AND seq = ?", (prev, sid, r[0]))
+        out.append((str(sid), len(rows)))
+    con.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+    con.execute("INSERT OR REPLACE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+    return out
 
 
 @functools.cache

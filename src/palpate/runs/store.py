@@ -31,25 +31,17 @@ log lost its write-ahead log: N acknowledged samples missing"), and a mark in th
 file (checkpointed) that the log is open for writing, so a log copied without its
 ``-wal`` and journal still refuses to open when it was not closed cleanly.
 
-**What is safe to open is opened (L5).** Every open-time check reads the log as SQLite
-does, main file plus ``-wal``, so a log stopped by a full disk (a checkpoint cut short
-leaves the main file alone unreadable) opens again once there is room, and resumes. A
-log on read-only storage (a read-only file, directory or file system, or a copy without
-its ``-wal``/``-shm`` on read-only media) opens read-only, with a note in :attr:`notes`,
-and refuses to be written with a message that says it is read-only, never "corrupt".
-
-**Tamper evidence.** Every measurement row carries a checksum chained to the previous
-one (:mod:`palpate.runs.schema`); every open walks every session's chain. A session whose
-chain breaks is listed in :attr:`SessionStore.tampered` with its first bad row; a
-read-only open still lists it and reads the other sessions, but :meth:`rows` (export,
-show, replay) refuses it unless the log was opened with ``salvage``; a writable open
-refuses the whole log. A log whose schema holds objects palpate did not create (a
-trigger, a view, an extra table or index) is refused before any write. A log of schema
-version 1 (no checksums) opens; its chain is computed at its first writable open, which
-says so in :attr:`notes` and in a ``migrated`` event of each session.
-
-**Honest status.** A session stored as ``running`` whose writer's lock is stale (no
-lock, or its process on this host is gone) is reported ``interrupted``.
+**What is safe to open, opens; what was changed, says so (L5).** Every open-time check
+reads the log as SQLite does (main file plus ``-wal``), so a log stopped by a full disk
+opens again once there is room. A log on read-only storage opens read-only, with a note
+in :attr:`~SessionStore.notes`. Every measurement row carries a checksum chained to the
+previous one (:mod:`palpate.runs.schema`); a session whose chain breaks is in
+:attr:`~SessionStore.tampered` with its first bad row, its :meth:`~SessionStore.rows` are
+refused (unless ``salvage``), the other sessions read as usual, and a writable open
+refuses the log. A schema with objects palpate did not create is refused before any
+write; a log of schema version 1 gets its chain at its first writable open. A ``running``
+session whose writer is gone reads ``interrupted`` (:mod:`palpate.runs.locking`). The
+guarantees are stated in docs/session-log.md.
 """
 
 
@@ -59,26 +51,24 @@ import contextlib
 import json
 import math
 import os
-import socket
 import sqlite3
 import time
 import uuid
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote
 
 import numpy as np
 
 from palpate.errors import ConfigError, StoreError
 from palpate.runs.export import export_csv, export_parquet
-from palpate.runs.integrity import ChainBreak, OpenChecks, corrupt, verify_chains
+from palpate.runs.integrity import ChainBreak, OpenChecks, corrupt
 from palpate.runs.journal import MAX_PENDING, AckJournal, BufferStatus
+from palpate.runs.locking import SessionLocks
 from palpate.runs.outputs import check_session_id, log_files
 from palpate.runs.schema import (
     APPLICATION_ID,
     COLUMNS,
-    MIGRATIONS,
     SCHEMA_VERSION,
     MeasurementRow,
     SessionInfo,
@@ -87,6 +77,7 @@ from palpate.runs.schema import (
     chain_seed,
     code_hash,
     create_schema,
+    migrate,
     row_digest,
 )
 
@@ -111,7 +102,7 @@ class _WriteFailed(StoreError):
 
 
 
-class SessionStore(OpenChecks):
+class SessionStore(OpenChecks, SessionLocks):
     """A palpate session log at ``path`` (created if missing and ``create``).
 
     ``synchronous``: ``"NORMAL"`` (default; with WAL a killed process keeps every
@@ -173,43 +164,9 @@ class SessionStore(OpenChecks):
         journal = _AckJournal.read(self.acks_path)
         wal_present = Path(str(self.path) + "-wal").exists()
         log_id = self._check_files(exists, journal, wal_present, accept=accept_missing or salvage)
-        ro_storage = exists and _readonly_storage(self.path)
-        if ro_storage and not readonly:
-            raise StoreError(
-                f"session log {str(self.path)!r} is on read-only storage (a read-only file, directory or file system): "
-                "it can be listed, shown and exported, not run or resumed; copy it somewhere writable to go on"
-            )
+        ro_storage = exists and self._on_readonly_storage(readonly=readonly)
         if exists:
-            # Every check runs on a read-only connection, so a log that is refused is
-            # left as it was (a read-write connection would checkpoint, and delete a
-            # -wal it does not accept, when it closes).
-            check = self._connect(readonly=True, busy_timeout=busy_timeout, storage_ro=ro_storage, wal_present=wal_present)
-            try:
-                self._version = self._check_schema(check)
-                self._check_wal_owner(check, log_id)
-                if journal is not None and wal_present:
-                    self._check_acks(check, journal[1], "", accept=accept_missing or salvage)
-                if self._version >= 2:
-                    self.tampered = verify_chains(check)
-                elif readonly:
-                    self.notes.append(
-                        f"session log {str(self.path)!r} is of schema version {self._version} (no checksums): opened "
-                        "read-only, its rows not verified; a writable open computes their checksums"
-                    )
-            except sqlite3.DatabaseError as exc:
-                check.close()
-                raise corrupt(self.path, str(exc)) from exc
-            except StoreError:
-                check.close()
-                raise
-            if self.tampered and not readonly:
-                check.close()
-                first = next(iter(self.tampered.values()))
-                raise StoreError(
-                    f"session log tampered or corrupted: {str(self.path)!r}: {first.describe()}"
-                    + (f" (and {len(self.tampered) - 1} more session(s))" if len(self.tampered) > 1 else "")
-                    + "; nothing was written. Open it read-only (list, show, export) to read the intact sessions"
-                )
+            check = self._check_existing(log_id, journal, wal_present, ro_storage, accept=accept_missing or salvage, busy_timeout=busy_timeout)
             if readonly:
                 self._db = check
                 return
@@ -231,39 +188,6 @@ class SessionStore(OpenChecks):
             if self._journal is not None:
                 self._journal.close()
             raise
-
-    def _connect(
-        self, *, readonly: bool, busy_timeout: float, storage_ro: bool = False, wal_present: bool = True
-    ) -> sqlite3.Connection:
-        """A connection; read-only ones on read-only storage without a ``-wal`` read the
-        main file as it is (SQLite's ``immutable``: it needs no ``-shm``)."""
-        try:
-            if readonly:
-                base = f"file:{quote(str(self.path.resolve()))}?mode=ro"
-                con = sqlite3.connect(base, uri=True, timeout=busy_timeout, isolation_level=None)
-                if not storage_ro:
-                    return con
-                try:
-                    con.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
-                    self.notes.append(f"session log {str(self.path)!r} is on read-only storage: opened read-only")
-                    return con
-                except sqlite3.OperationalError:
-                    con.close()
-                    if wal_present:
-                        raise
-                con = sqlite3.connect(base + "&immutable=1", uri=True, timeout=busy_timeout, isolation_level=None)
-                self.notes.append(
-                    f"session log {str(self.path)!r} is on read-only storage without its -shm: opened read-only as it is"
-                )
-                return con
-            return sqlite3.connect(str(self.path), timeout=busy_timeout, isolation_level=None)
-        except sqlite3.Error as exc:
-            if readonly and storage_ro:
-                raise StoreError(
-                    f"cannot read session log {str(self.path)!r} on read-only storage: {exc} (its -wal is there but "
-                    "its -shm cannot be created: copy the log, -wal and -shm together somewhere writable)"
-                ) from exc
-            raise corrupt(self.path, str(exc)) from exc
 
     def files(self) -> list[Path]:
         """The log and its companion files (``-wal``, ``-shm``, ``-journal``, ``-acks``):
@@ -320,29 +244,18 @@ class SessionStore(OpenChecks):
         self._version = SCHEMA_VERSION
 
     def _migrate(self, db: sqlite3.Connection) -> None:
-        """Bring an older log to :data:`SCHEMA_VERSION` (in the caller's transaction):
-        add the checksum column and compute every session's chain from its rows as they
-        are (they were not verifiable before), recorded as a ``migrated`` event."""
+        """Bring an older log to :data:`SCHEMA_VERSION` (in the caller's transaction,
+        :func:`palpate.runs.schema.migrate`), recorded as a ``migrated`` event of every
+        session and in :attr:`notes`."""
         old = self._version
-        for v in range(old + 1, SCHEMA_VERSION + 1):
-            for stmt in MIGRATIONS[v]:
-                db.execute(stmt)
-        total = 0
-        for sid, kind, created, spec, code in db.execute("SELECT id, kind, created, spec, code_hash FROM sessions").fetchall():
-            prev = chain_seed(sid, kind, created, spec, code)
-            rows = db.execute("SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? ORDER BY seq", (sid,)).fetchall()
-            for r in rows:
-                prev = chain_link(prev, r)
-                db.execute("UPDATE measurements SET chain = ? WHERE session_id = ? AND seq = ?", (prev, sid, r[0]))
-            total += len(rows)
-            msg = f"schema {old} -> {SCHEMA_VERSION}: checksums computed for the {len(rows)} rows as they were"
+        counts = migrate(db, old)
+        for sid, n in counts:
+            msg = f"schema {old} -> {SCHEMA_VERSION}: checksums computed for the {n} rows as they were"
             db.execute("INSERT INTO events VALUES (?, ?, 'migrated', ?)", (sid, time.time(), msg))
-        db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-        db.execute("INSERT OR REPLACE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
         self._version = SCHEMA_VERSION
         self.notes.append(
             f"session log {str(self.path)!r} migrated from schema version {old} to {SCHEMA_VERSION}: checksums computed "
-            f"for its {total} existing rows as they are (they could not be verified before)"
+            f"for its {sum(n for _, n in counts)} existing rows as they are (they could not be verified before)"
         )
 
     # --- plumbing ---------------------------------------------------------------------
@@ -465,19 +378,6 @@ class SessionStore(OpenChecks):
             integrity="" if broken is None else broken.describe(),
         )
 
-    def _stale_lock(self, session_id: str) -> str:
-        """Why a session stored as ``running`` has no live writer ("" if it has one, or
-        if its writer is on another host and cannot be checked)."""
-        if session_id in self._locks:
-            return ""
-        r = self.db.execute("SELECT pid, host FROM locks WHERE session_id = ?", (session_id,)).fetchone()
-        if r is None:
-            return "its writer stopped without closing it (no lock held)"
-        pid, host = int(r[0]), str(r[1])
-        if host == socket.gethostname() and not _pid_alive(pid):
-            return f"its writer, pid {pid}, is gone (stale lock)"
-        return ""
-
     def set_status(self, session_id: str, status: str, reason: str = "") -> None:
         if status not in ("created", "running", "interrupted", "complete"):
             raise ConfigError(f"unknown session status {status!r}")
@@ -497,49 +397,6 @@ class SessionStore(OpenChecks):
     def events(self, session_id: str) -> list[tuple[float, str, str]]:
         rows = self.db.execute("SELECT t, kind, message FROM events WHERE session_id = ? ORDER BY rowid", (session_id,))
         return [(float(a), str(b), str(c)) for a, b, c in rows.fetchall()]
-
-    # --- locking ----------------------------------------------------------------------
-    def lock(self, session_id: str) -> contextlib.AbstractContextManager[None]:
-        """Hold the writer's lock on a session for a ``with`` block."""
-
-        @contextlib.contextmanager
-        def cm() -> Iterator[None]:
-            self.acquire(session_id)
-            try:
-                yield
-            except BaseException:
-                # A log that cannot be written cannot release either: the first error is
-                # the one to see (the lock is taken over once this process is gone).
-                with contextlib.suppress(StoreError):
-                    self.release(session_id)
-                raise
-            self.release(session_id)
-
-        return cm()
-
-    def acquire(self, session_id: str) -> None:
-        """Take the writer's lock; ``StoreError("session ... locked by pid N")`` if a live
-        process holds it."""
-        self.info(session_id)
-        me, host = os.getpid(), socket.gethostname()
-        with self._tx() as db:
-            r = db.execute("SELECT pid, host FROM locks WHERE session_id = ?", (session_id,)).fetchone()
-            if r is not None and int(r[0]) != me:
-                pid, h = int(r[0]), str(r[1])
-                if h != host or _pid_alive(pid):
-                    raise StoreError(f"session {session_id} locked by pid {pid} on {h}; is another palpate running it?")
-            db.execute("INSERT OR REPLACE INTO locks VALUES (?, ?, ?, ?)", (session_id, me, host, time.time()))
-        self._locks.add(session_id)
-        self._ack_state(session_id)
-
-    def release(self, session_id: str) -> None:
-        with self._tx() as db:
-            db.execute("DELETE FROM locks WHERE session_id = ? AND pid = ?", (session_id, os.getpid()))
-        self._locks.discard(session_id)
-
-    def _require_lock(self, session_id: str) -> None:
-        if session_id not in self._locks:
-            raise StoreError(f"session {session_id} is not locked by this process (pid {os.getpid()}); call lock() first")
 
     # --- measurements ------------------------------------------------------------------
     def append(self, session_id: str, row: MeasurementRow) -> bool:
@@ -756,30 +613,3 @@ def _same(old: Sequence[Any] | None, new: Sequence[Any], *, skip: tuple[int, ...
         if a != b and not (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)):
             return False
     return True
-
-
-def _readonly_storage(path: Path) -> bool:
-    """Whether the log at ``path`` cannot be written: a read-only file system (checked
-    first: it stops root too), or a file or directory without write permission."""
-    parent = path.resolve().parent
-    with contextlib.suppress(OSError, AttributeError):
-        if os.statvfs(parent).f_flag & os.ST_RDONLY:
-            return True
-    return not os.access(path, os.W_OK) or not os.access(parent, os.W_OK)
-
-
-def _pid_alive(pid: int) -> bool:
-    """Whether a process ``pid`` exists on this host and is not a zombie."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            state = f.read().rsplit(")", 1)[1].split()[0]
-        return state not in ("Z", "X")
-    except (OSError, IndexError):
-        return True
-
