@@ -103,7 +103,8 @@ def test_many_flipped_bits_are_all_detected(tmp_path: Path, reliability) -> None
 
 def _flip_campaign(tmp_path: Path, reliability, n_random: int, n_values: int, *, seed: int) -> None:  # type: ignore[no-untyped-def]
     """Single bit flips: anywhere in the file, and inside stored values (the bytes of a
-    known double). Every flip that changes what plain SQLite reads of the measurements or
+    known double); the acknowledgement journal beside the log, as always (it guards the
+    tail, which no chain can: a flip that hides a session's last rows). Every flip that changes what plain SQLite reads of the measurements or
     the session headers, or makes the file unreadable to it, is refused or flagged at
     open; when flagged, the first bad row is at or before the changed one and the other
     sessions read exactly as written."""
@@ -128,6 +129,7 @@ def _flip_campaign(tmp_path: Path, reliability, n_random: int, n_values: int, *,
         data = bytearray(original)
         data[off] ^= 1 << bit
         copy.write_bytes(bytes(data))
+        shutil.copy(Path(str(log) + "-acks"), Path(str(copy) + "-acks"))  # the journal lives beside the log
         view = _plain_view(copy)
         if view == clean:
             unchanged += 1  # free space, the chain text or the commit time: no measurement changed

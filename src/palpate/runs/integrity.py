@@ -129,7 +129,7 @@ class OpenChecks:
         log_id, wal_mark, con = main
         try:
             if journal is not None and con is not None:
-                self._check_acks(con, journal[1], "lost its write-ahead log", accept=accept)
+                self._check_acks(con, journal[1], "closed" if wal_mark == "closed" else "lost its write-ahead log", accept=accept)
             elif wal_mark == "open":
                 msg = (
                     f"session log lost its write-ahead log: {str(self.path)!r} was not closed cleanly and its -wal file "
@@ -176,7 +176,12 @@ class OpenChecks:
                 self._affected.add(sid)
         if not short:
             return
-        if what:  # the -wal file is gone
+        if what == "closed":  # closed cleanly: nothing was in a -wal to lose
+            head = (
+                f"session log is missing acknowledged samples ({missing} missing) although it was closed cleanly: "
+                "rows were deleted or the file was damaged"
+            )
+        elif what:  # the -wal file is gone
             head = f"session log lost its write-ahead log: {missing} acknowledged samples missing"
         else:
             head = (
