@@ -166,3 +166,66 @@ def test_file_names_derived_from_ids_stay_in_the_chosen_directory(crafted: str) 
 def test_log_files_names_every_companion(tmp_path: Path) -> None:
     names = [p.name for p in log_files(tmp_path / "a.db")]
     assert names == ["a.db", "a.db-wal", "a.db-shm", "a.db-journal", "a.db-acks"]
+
+
+FULL_EXPORT = """
+set -e
+mount -t tmpfs -o size=$2 tmpfs "$1/m"
+cd "$1"
+"$PY" - <<'END'
+import json
+from palpate.errors import PalpateError
+from palpate.runs.store import SessionStore
+out = {}
+with SessionStore.open_readonly("log.db") as s:
+    for fmt in ("csv", "parquet"):
+        target = f"m/old.{fmt}"
+        with open(target, "wb") as f:
+            f.write(b"an older export\\n")
+        try:
+            (s.export_csv if fmt == "csv" else s.export_parquet)("big", target)
+            err = ""
+        except (OSError, PalpateError) as exc:
+            err = f"{type(exc).__name__}: {exc}"
+        import os
+        out[fmt] = {"err": err, "old": open(target, "rb").read().decode(), "files": sorted(os.listdir("m"))}
+print(json.dumps(out))
+END
+"""
+
+
+@pytest.mark.long
+@pytest.mark.hazard("L3", "L5")
+@pytest.mark.timeout(120)
+def test_an_export_onto_a_full_file_system_leaves_the_older_export_as_it_was(tmp_path: Path, reliability) -> None:  # type: ignore[no-untyped-def]
+    """A real ENOSPC: the export's directory is a 64 kB tmpfs (in a user and mount
+    namespace), too small for the session; the export fails and the older file is intact."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("unshare") is None:
+        pytest.skip("no unshare(1) (util-linux): cannot mount a small file system")
+    (tmp_path / "m").mkdir()
+    probe = subprocess.run(["unshare", "-rm", "mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(tmp_path / "m")], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"mounting a tmpfs in a user+mount namespace is not allowed here: {probe.stderr.strip()[:200]}")
+    with SessionStore(tmp_path / "log.db") as s:
+        s.create_session("raster", {}, session_id="big")
+        s.acquire("big")
+        s.append_many("big", [row(i) for i in range(4000)])  # about 500 kB of CSV
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "src"), "PY": sys.executable}
+    p = subprocess.run(["unshare", "-rm", "sh", "-c", FULL_EXPORT, "sh", str(tmp_path), "64k"], env=env, capture_output=True, text=True, timeout=110)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    destroyed = 0
+    for fmt in ("csv", "parquet"):
+        g = got[fmt]
+        if fmt == "parquet" and "pyarrow" in g["err"]:
+            continue
+        assert "No space left" in g["err"] or "full" in g["err"].lower() or "space" in g["err"].lower(), g
+        temporaries = [f for f in g["files"] if f.startswith(".")]
+        destroyed += g["old"] != "an older export\n" or bool(temporaries)
+    reliability.record("log_integrity", "inputs_destroyed", destroyed, of=2, cls="full disk")
+    assert destroyed == 0
