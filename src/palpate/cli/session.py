@@ -46,7 +46,7 @@ def _open(db: Path, *, create: bool = True, readonly: bool = False) -> Any:
     from palpate.runs.store import SessionStore
 
     store = SessionStore(db, create=create, readonly=readonly)
-    for note in store.notes:  # read-only storage, a migration, a session failing its checksums
+    for note in store.notes:  # read-only storage, a migration, a log without checksums
         click.echo(f"note: {note}", err=True)
     return store
 

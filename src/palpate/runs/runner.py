@@ -142,21 +142,27 @@ def row_to_sample(r: MeasurementRow) -> Sample:
 
 
 def start_run(store: SessionStore, spec: RunSpec, *, session_id: str | None = None) -> str:
-    """Create a stored session for ``spec``; everything :func:`execute` checks before
-    the robot moves (the tissue, the robot URL and its options, the session id) is
-    checked first, so a run refused for its options leaves no session in the log."""
-    open_world(spec, store)  # builds the simulated world only: nothing connects or moves
+    """Create a stored session for ``spec``; what :func:`execute` refuses before the
+    robot connects (the tissue, the robot URL; the session id, by the store) is checked
+    first, so a run refused for its options leaves no session in the log."""
+    _check_robot(spec)
+    build_tissue(spec.tissue, spec.workspace(), store)
     return store.create_session(spec.protocol, spec.to_dict(), session_id=session_id)
 
 
-def open_world(spec: RunSpec, store: SessionStore | None = None) -> tuple[SimulatedRobot, TissueProbe, Shape | None]:
-    """The simulated robot, the probe reading the simulated tissue on the phantom, and the
-    true tumor (None for a recording) of ``spec``."""
+def _check_robot(spec: RunSpec) -> None:
+    """Refuse a robot the stored runs cannot drive (before anything connects)."""
     if not spec.robot.url.startswith("sim:"):
         raise ConfigError(
             f"session runs from the CLI drive the simulated robot only (got {spec.robot.url!r}); a dVRK run needs a real "
             "probe: build PalpationController(DVRKRobot(...), probe, ...) in Python (docs/robot.md)"
         )
+
+
+def open_world(spec: RunSpec, store: SessionStore | None = None) -> tuple[SimulatedRobot, TissueProbe, Shape | None]:
+    """The simulated robot, the probe reading the simulated tissue on the phantom, and the
+    true tumor (None for a recording) of ``spec``."""
+    _check_robot(spec)
     tissue, shape = build_tissue(spec.tissue, spec.workspace(), store)
     robot = open_robot(spec.robot.url, **spec.robot.options())
     if not isinstance(robot, SimulatedRobot):
