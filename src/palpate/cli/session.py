@@ -14,6 +14,7 @@ from typing import Any
 
 import click
 
+from palpate.cli.lab import confirm_motion, lab_fields, lab_options, pop_lab_options
 from palpate.cli.main import PalpateGroup
 from palpate.cli.options import (
     Quantity,
@@ -68,8 +69,9 @@ def _ack_printer(enabled: bool) -> Any:
 @_db_option
 @click.option("--protocol", type=click.Choice(["adaptive", "raster"]), default="adaptive", show_default=True,
               help="An adaptive session sliding between the batch points, or a raster scan.")
-@click.option("--tumor", type=click.Choice(["disk", "horseshoe"]), default="disk", show_default=True,
-              help="The simulated phantom's tumor.")
+@click.option("--tumor", type=click.Choice(["disk", "horseshoe", "unknown"]), default=None,
+              help="The phantom's tumor: simulated, or on a real arm the known one the error is measured against "
+                   "(default: disk simulated, unknown on a real arm).")
 @click.option("--area-cm2", type=Quantity("cm²", min=0, min_open=True, metavar="CM2"), default=None,
               help="Tumor area, cm² (default: 1.84 disk, 3.84 horseshoe).")
 @click.option("--recording", "recording", default=None, help="Use an imported recording's map as the tissue (its session id).")
@@ -84,7 +86,8 @@ def _ack_printer(enabled: bool) -> Any:
               help="Indentation depth, mm.")
 @click.option("--position-error-mm", type=Quantity("mm", min=0), default=1.0, show_default=True,
               help="The simulated robot's RMS positioning error, mm.")
-@click.option("--robot", default="sim://PSM1", show_default=True, help="Robot URL (sim://PSM1, or a dVRK arm).")
+@click.option("--robot", default="sim://PSM1", show_default=True, help="Robot URL: sim://PSM1, or a dVRK arm: dvrk://PSM1.")
+@lab_options
 @click.option("--id", "session_id", default=None, help="Session id (default: random).")
 @click.option("--ack", is_flag=True, hidden=True, help="Print 'ack SEQ' after each commit.")
 @click.option("--live", is_flag=True, help="Serve a live view with a stop button on 127.0.0.1 (the [live] extra).")
@@ -92,7 +95,7 @@ def _ack_printer(enabled: bool) -> Any:
 def run_cmd(
     db: Path,
     protocol: str,
-    tumor: str,
+    tumor: str | None,
     area_cm2: float | None,
     recording: str | None,
     width_mm: float,
@@ -126,8 +129,13 @@ def run_cmd(
     from palpate.runs.protocol import physical_session_config
     from palpate.runs.runner import execute, start_run
 
-    if recording:
-        tissue: dict[str, Any] = {"kind": "recording", "session": recording, "noise": noise}
+    lab = pop_lab_options(method)
+    hardware = lab_fields(robot, lab, seed=seed, position_error=mm(position_error_mm))
+    tumor = tumor or ("disk" if robot.startswith("sim:") else "unknown")
+    if tumor == "unknown":
+        tissue: dict[str, Any] = {"kind": "unknown", "noise": noise}
+    elif recording:
+        tissue = {"kind": "recording", "session": recording, "noise": noise}
     else:
         tissue = {"kind": "sigmoid", "shape": tumor, "noise": noise}
         if area_cm2 is not None:
@@ -138,9 +146,13 @@ def run_cmd(
     base = protocol_config(gamma=gamma, alpha=alpha, iterations=iterations, batch_size=batch_size, n_initial=n_initial,
                            base=physical_session_config(noise=noise, seed=seed))
     config = method_session_config(**method, base=base, overrides=overrides)
+    from palpate.robot.safety import SafetyLimits
+
     spec = run_spec(config, seed=seed, protocol=protocol, width=mm(width_mm), height=mm(height_mm), nx=grid, ny=grid,
-                    tissue=tissue, robot={"url": robot, "position_error": mm(position_error_mm), "seed": seed},
-                    probe={"seed": seed}, depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
+                    tissue=tissue, robot=hardware["robot"], probe=hardware["probe"], phantom=hardware["phantom"],
+                    limits=SafetyLimits.thesis(max_force=hardware["max_force"]),
+                    depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
+    confirm_motion(spec, yes=lab.get("yes", False))
     with _open(db) as store:
         sid = start_run(store, spec, session_id=session_id)
         click.echo(f"session {sid}")

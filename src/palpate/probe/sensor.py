@@ -54,7 +54,7 @@ from palpate.errors import ConfigError, ProbeError
 from palpate.probe.device import Probe, Readings, ReconnectAttempt, ReconnectPolicy
 from palpate.probe.flags import EXCLUDED, SampleFlag, describe_flags
 from palpate.probe.frames import StreamStats
-from palpate.probe.spec import DETECTION_SIGMAS, NOISE_SIGMA_M
+from palpate.probe.spec import DETECTION_SIGMAS, NOISE_SIGMA_M, SPRING_RATE_N_PER_M
 from palpate.probe.urls import open_probe
 from palpate.tissue.model import Tissue
 from palpate.tissue.plane import TissuePlane
@@ -76,11 +76,13 @@ FATAL_FLAGS = int(SampleFlag.SATURATED | SampleFlag.OUT_OF_RANGE | SampleFlag.UN
 class ProbeReading:
     """One probe sample: ``value`` the stiffness reading (the tissue's units, larger =
     stiffer), ``deflection`` the tip deflection in metres, ``raw`` the raw sample if the
-    probe gives one (None otherwise)."""
+    probe gives one (None otherwise), ``force`` the contact force in newtons (None: the
+    reader takes the deflection times the PALP's spring rate)."""
 
     value: float
     deflection: float
     raw: float | None = None
+    force: float | None = None
 
 
 @runtime_checkable
@@ -166,6 +168,10 @@ class PalpSensor:
     clock:
         Optional clock (seconds) to stamp receipt with in the caller's time base, e.g.
         the robot's ``now`` (simulated time): ``last_sample_clock_t``.
+    max_force_n:
+        ``F_max``, newtons: any streamed sample whose force (the chain's spring rate times
+        the deflection less the tare) is above it raises ``ProbeError("probe_force: ...")``
+        in :meth:`poll` (None: not checked here).
     """
 
     def __init__(
@@ -178,7 +184,10 @@ class PalpSensor:
         invalid_window: int = 300,
         max_invalid_fraction: float = 0.2,
         clock: Callable[[], float] | None = None,
+        max_force_n: float | None = None,
     ) -> None:
+        if max_force_n is not None and not (math.isfinite(max_force_n) and max_force_n > 0):
+            raise ConfigError(f"PalpSensor max_force_n must be a positive finite number of newtons; got {max_force_n!r}")
         if value not in ("deflection", "force"):
             raise ConfigError(f"PalpSensor value must be 'deflection' or 'force'; got {value!r}")
         if not (math.isfinite(silence_timeout_s) and 0 < silence_timeout_s <= 5.0):
@@ -193,6 +202,7 @@ class PalpSensor:
         self.fault_on_rate_alarm = bool(fault_on_rate_alarm)
         self.max_invalid_fraction = float(max_invalid_fraction)
         self.clock = clock
+        self.max_force_n = None if max_force_n is None else float(max_force_n)
         #: Deflection subtracted from readings (metres), set by :meth:`tare`.
         self.baseline_m = 0.0
         self._invalid: collections.deque[bool] = collections.deque(maxlen=invalid_window)
@@ -269,6 +279,16 @@ class PalpSensor:
                 f"probe_fault: sample seq {int(r.seq[i])} is {describe_flags(int(flags[i]))} "
                 f"(deflection {float(r.deflection_m[i]) * 1e3:.3f} mm, raw {int(r.counts[i])})"
             )
+        if self.max_force_n is not None:
+            usable = (flags & EXCLUDED) == 0
+            force = self.spring_rate_n_per_m * (np.asarray(r.deflection_m, dtype=np.float64) - self.baseline_m)
+            over = usable & np.isfinite(force) & (force > self.max_force_n)
+            if over.any():
+                i = int(np.argmax(over))
+                raise ProbeError(
+                    f"probe_force: sample seq {int(r.seq[i])} pushes {float(force[i]):.3f} N, above F_max "
+                    f"{self.max_force_n:.3f} N (deflection {(float(r.deflection_m[i]) - self.baseline_m) * 1e3:.3f} mm)"
+                )
         self._invalid.extend(((flags & EXCLUDED) != 0).tolist())
         if len(self._invalid) == self._invalid.maxlen:
             frac = sum(self._invalid) / len(self._invalid)
@@ -301,7 +321,14 @@ class PalpSensor:
         i = int(np.flatnonzero(usable)[-1])
         d = float(r.deflection_m[i]) - self.baseline_m
         v = d if self.value_kind == "deflection" else float(r.force_n[i])
-        return ProbeReading(value=v, deflection=d, raw=float(r.counts[i]))
+        return ProbeReading(value=v, deflection=d, raw=float(r.counts[i]), force=d * self.spring_rate_n_per_m)
+
+    @property
+    def spring_rate_n_per_m(self) -> float:
+        """The probe's spring rate, N/m (its chain's; the PALP's 80 N/m by default)."""
+        chain = getattr(self.probe, "chain", None)
+        cfg = getattr(chain, "config", None)
+        return float(getattr(cfg, "spring_rate_n_per_m", SPRING_RATE_N_PER_M))
 
     def tare(self, n: int = 150) -> float:
         """Set ``baseline_m`` to the mean usable deflection (metres) of the next ``n``

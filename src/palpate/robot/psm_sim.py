@@ -16,7 +16,17 @@ to every header stamp, a console whose clock disagrees with the client's, and
 ``--setpoint-error`` offsets the reported ``setpoint_cp`` from the commanded one, as the
 rounding of a real arm's setpoint through joint space does.
 
-Test hooks: ``/ARM/sim/reset`` (``std_msgs/Empty``: power-on state, its operating state
+``--palp-port-file FILE`` also runs a simulated PALP probe on a pseudo-terminal
+(:class:`palpate.probe.links.PtyPalp`) and writes its path to FILE: the probe is on this
+arm's tip, pressing a simulated phantom (``--palp-phantom disk|horseshoe`` of
+``--palp-area-cm2``, a ``--palp-region-mm W,H`` region whose first corner is
+``--palp-origin-mm X,Y,Z`` in the robot frame, ``--palp-tilt-deg``, ``--palp-yaw-deg``):
+below the surface the tip deflects by the indentation times a compliance that grows from
+0.3 in soft tissue to 0.7 over the tumor (the tissue's sigmoid, with ``--palp-noise``),
+so a lab's whole stack (the dVRK adapter, the serial reader) runs on one computer.
+
+Test hooks: ``/ARM/sim/palp_unplug`` (``std_msgs/Empty``: close the PALP's
+pseudo-terminal, a pulled cable), ``/ARM/sim/reset`` (``std_msgs/Empty``: power-on state, its operating state
 published again), ``/ARM/sim/freeze`` (``std_msgs/Bool``: stop publishing measured_cp,
 for stale-state tests) and ``/ARM/sim/fault`` (``std_msgs/Empty``: enter FAULT).
 """
@@ -43,6 +53,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--move-speed", type=float, default=0.05, help="move_cp speed, m/s")
     ap.add_argument("--position-error", type=float, default=0.0, help="RMS positioning error, m")
     ap.add_argument("--setpoint-error", type=float, default=0.0, help="offset along x of the reported setpoint_cp, m")
+    ap.add_argument("--palp-port-file", default=None, help="run a simulated PALP on a pty; write its path here")
+    ap.add_argument("--palp-phantom", default="disk", help="the phantom's tumor (disk, horseshoe)")
+    ap.add_argument("--palp-area-cm2", type=float, default=None, help="the tumor's area, cm^2 (default: the phantom's)")
+    ap.add_argument("--palp-region-mm", default="54,49", help="the region W,H, mm")
+    ap.add_argument("--palp-origin-mm", default="-27,-24.5,-100", help="the region's first corner X,Y,Z, mm, robot frame")
+    ap.add_argument("--palp-tilt-deg", type=float, default=0.0)
+    ap.add_argument("--palp-yaw-deg", type=float, default=0.0)
+    ap.add_argument("--palp-noise", type=float, default=0.05, help="the tissue's noise, a fraction of its range")
+    ap.add_argument("--palp-seed", type=int, default=0)
     args = ap.parse_args(argv)
     if not args.rate > 0:
         ap.error(f"--rate must be positive Hz; got {args.rate}")
@@ -160,6 +179,11 @@ def main(argv: list[str] | None = None) -> None:
     def on_freeze(m: Bool) -> None:
         state["frozen"] = bool(m.data)
 
+    palp = None
+    if args.palp_port_file:
+        palp = _start_palp(args, lambda: _tip(lock, advance))
+        rospy.Subscriber(ns + "/sim/palp_unplug", Empty, lambda _: palp.unplug(), queue_size=1)
+
     pub_m = rospy.Publisher(ns + "/measured_cp", PoseStamped, queue_size=1)
     pub_s = rospy.Publisher(ns + "/setpoint_cp", PoseStamped, queue_size=1)
     pub_o = rospy.Publisher(ns + "/operating_state", state_cls, queue_size=10, latch=on_change)
@@ -198,6 +222,57 @@ def main(argv: list[str] | None = None) -> None:
             pub_o.publish(st)
             last = key
         time.sleep(period)
+    if palp is not None:
+        palp.close()
+
+
+def _tip(lock: threading.Lock, advance: Any) -> Any:
+    with lock:
+        return advance().true_position()
+
+
+def _numbers(text: str, n: int, what: str) -> list[float]:
+    v = [float(x) for x in text.split(",")]
+    if len(v) != n:
+        raise SystemExit(f"{what} needs {n} comma-separated numbers; got {text!r}")
+    return v
+
+
+def _start_palp(args: argparse.Namespace, tip: Any) -> Any:
+    """The simulated PALP on a pty, its deflection that of the tip pressing the phantom."""
+    from pathlib import Path
+
+    from palpate.geometry import Workspace
+    from palpate.probe.links import PtyPalp
+    from palpate.probe.simulated import SimulatedPalp
+    from palpate.probe.spec import HARD_STOP_M
+    from palpate.tissue.model import SigmoidTissue
+    from palpate.tissue.phantoms import physical_phantom
+    from palpate.tissue.plane import TissuePlane
+
+    w, h = (v * 1e-3 for v in _numbers(args.palp_region_mm, 2, "--palp-region-mm"))
+    origin = [v * 1e-3 for v in _numbers(args.palp_origin_mm, 3, "--palp-origin-mm")]
+    ws = Workspace(w, h, (0.0, 0.0), 50, 50)
+    area = None if args.palp_area_cm2 is None else args.palp_area_cm2 * 1e-4
+    tissue = SigmoidTissue(physical_phantom(args.palp_phantom).shape(ws, area=area), ws, noise=args.palp_noise)
+    plane = TissuePlane.tilted(origin, tilt_deg=args.palp_tilt_deg, yaw_deg=args.palp_yaw_deg)
+    rng = np.random.default_rng(args.palp_seed)
+
+    def deflection(t: Any) -> Any:
+        n = len(np.atleast_1d(t))
+        uv, depth = plane.to_tissue(tip())
+        d = float(depth[0])
+        if d <= 0:
+            return np.zeros(n)
+        s = np.clip(tissue.measure(np.repeat(uv, n, axis=0), rng), -0.5, 1.5)
+        return np.minimum(d * (0.3 + 0.4 * s), HARD_STOP_M)
+
+    palp = PtyPalp(SimulatedPalp(deflection, rng=args.palp_seed))
+    palp.start()
+    tmp = Path(args.palp_port_file + ".tmp")
+    tmp.write_text(palp.port)
+    tmp.replace(args.palp_port_file)
+    return palp
 
 
 if __name__ == "__main__":

@@ -67,6 +67,7 @@ def register_tissue_plane(
     max_descent: float = 12e-3,
     contact_threshold: float = CONTACT_THRESHOLD,
     state_timeout: float = 0.1,
+    controller: PalpationController | None = None,
 ) -> Registration:
     """Register the tissue plane from four corner contacts.
 
@@ -77,6 +78,13 @@ def register_tissue_plane(
     ``max_descent``), records the measured pose and lifts off. The plane is the SVD fit of
     the contacts; its in-plane frame is the commanded corners projected on it (origin at
     corner 0, ``u`` toward corner 1), so the region is the one the operator chose.
+
+    With ``controller`` (a :class:`PalpationController` on ``robot`` and ``sensor`` over
+    the expected plane) every move and every descent step goes through it: its checks
+    (operator stop, arm state, stale pose, the probe's stream, ``F_max``) and its safe
+    stop on any fault; a corner without contact is a probe-side fault (hold, retract).
+    Without it, the moves go to ``robot`` directly (a robot already known to be safe,
+    e.g. simulated).
     """
     C = np.asarray(corners, dtype=np.float64)
     if C.shape != (4, 3) or not np.all(np.isfinite(C)):
@@ -89,24 +97,35 @@ def register_tissue_plane(
     contacts = []
     for i, c in enumerate(C):
         above = c + clearance * n0
-        if not robot.move_cp(above).wait(2.0 * clearance / speed + 30.0):
-            raise RobotError(f"registration: move above corner {i} did not complete")
-        sp = robot.setpoint_cp().position
-        found = None
-        n_steps = int(math.ceil((clearance + max_descent) / step))
-        for k in range(1, n_steps + 1):
-            robot.sleep(step / speed)
-            robot.servo_cp(sp - k * step * n0)
-            r = sensor.read(key=2**40 + i * 1_000_000 + k)
-            if r.deflection > contact_threshold:
-                found = robot.measured_cp(max_age=state_timeout).position
-                break
+        key = 2**40 + i * 1_000_000
+        if controller is not None:
+            controller.move_to(above, check=False)
+            sp = robot.setpoint_cp().position
+            pose = controller.descend_to_contact(sp, -n0, step=step, speed=speed, max_distance=clearance + max_descent,
+                                                 threshold=contact_threshold, key=key)
+            found = None if pose is None else pose.position
+        else:
+            if not robot.move_cp(above).wait(2.0 * clearance / speed + 30.0):
+                raise RobotError(f"registration: move above corner {i} did not complete")
+            sp = robot.setpoint_cp().position
+            found = None
+            n_steps = int(math.ceil((clearance + max_descent) / step))
+            for k in range(1, n_steps + 1):
+                robot.sleep(step / speed)
+                robot.servo_cp(sp - k * step * n0)
+                r = sensor.read(key=key + k)
+                if r.deflection > contact_threshold:
+                    found = robot.measured_cp(max_age=state_timeout).position
+                    break
         if found is None:
-            raise RobotError(
-                f"registration: no contact at corner {i} within {(clearance + max_descent) * 1e3:.1f} mm of descent"
-            )
+            why = f"registration: no contact at corner {i} within {(clearance + max_descent) * 1e3:.1f} mm of descent"
+            if controller is not None:
+                controller.fault(f"contact: {why}", kind="probe", retract=True)
+            raise RobotError(why)
         contacts.append(found)
-        if not robot.move_cp(found + clearance * n0).wait(2.0 * clearance / speed + 30.0):
+        if controller is not None:
+            controller.move_to(found + clearance * n0, check=False)
+        elif not robot.move_cp(found + clearance * n0).wait(2.0 * clearance / speed + 30.0):
             raise RobotError(f"registration: lift-off at corner {i} did not complete")
     P = np.asarray(contacts)
     fit = fit_plane(P)

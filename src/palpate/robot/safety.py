@@ -47,11 +47,11 @@ from palpate.errors import ConfigError, ProbeError, ProbeLost, RobotError, Robot
 from palpate.geometry import Workspace
 from palpate.paths import sample_path
 from palpate.probe.sensor import CONTACT_THRESHOLD, ProbeReading, Sensor
-from palpate.probe.spec import HARD_STOP_M
+from palpate.probe.spec import HARD_STOP_M, SPRING_RATE_N_PER_M
 from palpate.robot.interface import MoveHandle, OperatingState, Pose, Robot
 from palpate.tissue.plane import TissuePlane
 
-__all__ = ["SafetyLimits", "PalpationController", "SafeStop", "Sample", "slide_points", "HARD_STOP", "SPEED_CEILING"]
+__all__ = ["SafetyLimits", "max_contact_force", "PalpationController", "SafeStop", "Sample", "slide_points", "HARD_STOP", "SPEED_CEILING"]
 
 F64 = NDArray[np.float64]
 
@@ -76,7 +76,9 @@ class SafetyLimits:
     stop retracts to, and the highest target allowed; ``contact_threshold`` metres of deflection that means contact (4 sigma).
     ``boundary_tolerance`` metres: targets this close outside the workspace still count
     as on its boundary (floating-point slack only). ``allow_over_ceiling`` accepts
-    limits above the built-in ceilings (recorded with the run).
+    limits above the built-in ceilings (recorded with the run). ``max_force`` newtons:
+    the most contact force a reading may show (``F_max``, :func:`max_contact_force`;
+    None: only the hard stop is checked); more is a probe-side fault (hold, retract).
     """
 
     max_indentation: float
@@ -89,6 +91,7 @@ class SafetyLimits:
     contact_threshold: float = CONTACT_THRESHOLD
     boundary_tolerance: float = 1e-9
     allow_over_ceiling: bool = False
+    max_force: float | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -104,6 +107,11 @@ class SafetyLimits:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"SafetyLimits.{name} must be a positive finite number (SI units); got {v!r}")
+        if self.max_force is not None and not (
+            isinstance(self.max_force, int | float) and not isinstance(self.max_force, bool)
+            and math.isfinite(self.max_force) and self.max_force > 0
+        ):
+            raise ConfigError(f"SafetyLimits.max_force must be a positive finite number of newtons or None; got {self.max_force!r}")
         if not (0 <= self.boundary_tolerance < 1e-3):
             raise ConfigError(f"SafetyLimits.boundary_tolerance must be in [0, 1 mm); got {self.boundary_tolerance!r}")
         if not self.allow_over_ceiling:
@@ -136,7 +144,19 @@ class SafetyLimits:
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        if d["max_force"] is None:  # runs recorded before the force limit read back the same
+            del d["max_force"]
+        return d
+
+
+def max_contact_force(spring_rate_n_per_m: float = SPRING_RATE_N_PER_M, max_deflection: float = HARD_STOP - HARD_STOP_MARGIN) -> float:
+    """``F_max`` newtons: the force of the probe's spring (``spring_rate_n_per_m`` N/m) at
+    its largest usable deflection ``max_deflection`` m (the hard stop less its margin)."""
+    for name, v in (("spring_rate_n_per_m", spring_rate_n_per_m), ("max_deflection", max_deflection)):
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ConfigError(f"max_contact_force: {name} must be a positive finite number (SI units); got {v!r}")
+    return float(spring_rate_n_per_m * max_deflection)
 
 
 @dataclass(frozen=True)
@@ -332,7 +352,7 @@ class PalpationController:
         """Safe stop on a probe that is silent, gone or faulted (requirement P4): FAULT,
         hold, retract to the safe height, then raise :class:`~palpate.errors.ProbeLost`."""
         msg = str(exc)
-        reason = msg if msg.startswith(("probe_lost", "probe_fault")) else f"probe_lost: {type(exc).__name__}: {msg}"
+        reason = msg if msg.startswith(("probe_lost", "probe_fault", "probe_force")) else f"probe_lost: {type(exc).__name__}: {msg}"
         self.fault(reason, kind="probe", retract=True)
         raise ProbeLost(reason) from exc
 
@@ -350,11 +370,21 @@ class PalpationController:
         except ProbeError as exc:
             self._probe_fail(exc)
 
+    def _watch(self) -> None:
+        """What a running transit checks every ``servo_period``: the probe's stream and the
+        operator's stop (``OperatorStop``, raised to :meth:`move_to`)."""
+        if self._poll is not None:
+            self._poll()
+        why = None if self.stop_request is None else self.stop_request()
+        if why:
+            raise _OperatorStop(why)
+
     def _wait(self, handle: MoveHandle, timeout: float) -> bool:
-        """``handle.wait(timeout)``, watching the probe every ``servo_period`` while the
-        move runs when the sensor can be polled and the handle takes a ``watch``
-        callback (both backends do). A ``ProbeError`` from the watch propagates."""
-        if self._poll is None:
+        """``handle.wait(timeout)``, watching the probe and the operator's stop every
+        ``servo_period`` while the move runs when the sensor can be polled or a stop can
+        be requested and the handle takes a ``watch`` callback (both backends do). A
+        ``ProbeError`` or an operator stop from the watch propagates."""
+        if self._poll is None and self.stop_request is None:
             return handle.wait(timeout)
         wait = handle.wait
         try:
@@ -364,7 +394,7 @@ class PalpationController:
         if not watched:
             self.events.append((self.robot.now(), "transit_unwatched", f"{type(handle).__name__}.wait takes no watch"))
             return handle.wait(timeout)
-        return bool(wait(timeout, watch=self._poll, watch_period=self.servo_period))
+        return bool(wait(timeout, watch=self._watch, watch_period=self.servo_period))
 
     def _read_sensor(self, key: int) -> ProbeReading:
         try:
@@ -504,6 +534,52 @@ class PalpationController:
             self._no_contact_since = None
         if reading.deflection > HARD_STOP - HARD_STOP_MARGIN:
             self._fail(RobotError(f"probe_fault: tip near its hard stop: deflection {reading.deflection * 1e3:.2f} mm"), kind="probe")
+        self._check_force(reading)
+
+    def _check_force(self, reading: ProbeReading) -> None:
+        """``F_max`` (``limits.max_force``) on one reading: more is a probe-side fault."""
+        f_max = self.limits.max_force
+        if f_max is None:
+            return
+        force = reading.force if reading.force is not None else reading.deflection * SPRING_RATE_N_PER_M
+        if math.isfinite(force) and force > f_max:
+            self._fail(
+                RobotError(f"probe_force: contact force {force:.3f} N above F_max {f_max:.3f} N (deflection {reading.deflection * 1e3:.3f} mm)"),
+                kind="probe",
+            )
+
+    def descend_to_contact(
+        self, start: ArrayLike, direction: ArrayLike, *, step: float, speed: float, max_distance: float, threshold: float, key: int = 0
+    ) -> Pose | None:
+        """Step (``servo_cp``) from ``start`` (3,) m along unit ``direction`` (3,) by ``step``
+        m at ``speed`` m/s until the probe's deflection exceeds ``threshold`` m (return
+        the measured pose there) or ``max_distance`` m is covered (None): the corner
+        contact of the plane registration. Every step goes through this controller's
+        checks (operator stop, arm state, the probe's stream, ``F_max``) and any fault
+        ends in its safe stop. ``key`` numbers the readings (``key + k``)."""
+        self._require_ready()
+        p0 = np.asarray(start, dtype=np.float64).reshape(3)
+        n = np.asarray(direction, dtype=np.float64).reshape(3)
+        n = n / np.linalg.norm(n)
+        for name, v in (("step", step), ("speed", speed), ("max_distance", max_distance), ("threshold", threshold)):
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"descend_to_contact: {name} must be > 0 (SI units); got {v!r}")
+        self.check_speed(speed)
+        for k in range(1, int(math.ceil(max_distance / step)) + 1):
+            self.robot.sleep(step / speed)
+            self._require_ready()
+            self._poll_sensor()
+            try:
+                self.robot.servo_cp(p0 + k * step * n)
+            except RobotError as exc:
+                self._fail(RobotError(f"servo_cp refused: {exc}"))
+            reading = self._read_sensor(key + k)
+            if reading.deflection > HARD_STOP - HARD_STOP_MARGIN:
+                self._fail(RobotError(f"probe_fault: tip near its hard stop: deflection {reading.deflection * 1e3:.2f} mm"), kind="probe")
+            self._check_force(reading)
+            if reading.deflection > threshold:
+                return self.pose(check_jump=False)
+        return None
 
     # --- motion ------------------------------------------------------------------------
     def move_to(self, point: ArrayLike, *, timeout: float | None = None, check: bool = True) -> Pose:
@@ -523,6 +599,8 @@ class PalpationController:
             ok = self._wait(handle, timeout)
         except ProbeError as exc:  # the watchdog during the transit (P4)
             self._probe_fail(exc)
+        except _OperatorStop as stop:  # an operator's stop during the transit
+            self._fail(RobotError(f"operator_stop: {stop}"), kind="probe")
         except RobotError as exc:
             self._fail(RobotError(f"move_cp failed: {exc}"))
         if not ok:
@@ -659,6 +737,10 @@ def slide_points(
     if not pts:
         return np.empty((0, 2)), np.empty(0, dtype=np.intp)
     return np.vstack(pts), np.asarray(tags, dtype=np.intp)
+
+
+class _OperatorStop(Exception):
+    """An operator's stop seen while a transit runs (turned into the safe stop)."""
 
 
 def _robot_msg(robot: Robot) -> str:

@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from palpate.errors import ConfigError, DataError, RobotError, StoreError
+from palpate.errors import ConfigError, DataError, ProbeError, ProbeLost, RobotError, StoreError
 from palpate.geometry import Shape, Workspace
 from palpate.gp.factory import make_model
 from palpate.gp.protocol import GridModel
@@ -80,11 +80,14 @@ def physical_protocol(*, seed: int = 0, noise: float | None = None, iterations: 
     return RunSpec(**changes)
 
 
-def build_tissue(spec: TissueSpec, workspace: Workspace, store: SessionStore | None = None) -> tuple[Tissue, Shape | None]:
+def build_tissue(spec: TissueSpec, workspace: Workspace, store: SessionStore | None = None) -> tuple[Tissue | None, Shape | None]:
     """The measurement source of a run and its true tumor (None for a recording):
     a :class:`~palpate.tissue.SigmoidTissue` around :meth:`TissueSpec.tumor`, or the
     stiffness map of an imported recording in ``store``
-    (:class:`~palpate.runs.recordings.RecordedTissue`)."""
+    (:class:`~palpate.runs.recordings.RecordedTissue`); (None, None) for an ``unknown``
+    tissue (real tissue on a real arm)."""
+    if spec.kind == "unknown":
+        return None, None
     if spec.kind == "sigmoid":
         shape = spec.tumor(workspace)
         return SigmoidTissue(shape, workspace, noise=spec.noise, bias=spec.bias, slope=spec.slope), shape
@@ -150,12 +153,14 @@ def start_run(store: SessionStore, spec: RunSpec, *, session_id: str | None = No
 def open_world(spec: RunSpec, store: SessionStore | None = None) -> tuple[SimulatedRobot, TissueProbe, Shape | None]:
     """The simulated robot, the probe reading the simulated tissue on the phantom, and the
     true tumor (None for a recording) of ``spec``."""
-    if not spec.robot.url.startswith("sim:"):
+    if not spec.robot.simulated:
         raise ConfigError(
-            f"session runs from the CLI drive the simulated robot only (got {spec.robot.url!r}); a dVRK run needs a real "
-            "probe: build PalpationController(DVRKRobot(...), probe, ...) in Python (docs/robot.md)"
+            f"open_world opens the simulated robot only (got {spec.robot.url!r}); a real arm and its probe open with "
+            "palpate.runs.hardware.open_rig"
         )
     tissue, shape = build_tissue(spec.tissue, spec.workspace(), store)
+    if tissue is None:
+        raise ConfigError("a simulated run needs a simulated tissue")
     robot = open_robot(spec.robot.url, **spec.robot.options())
     if not isinstance(robot, SimulatedRobot):
         raise ConfigError(f"{spec.robot.url!r} did not open a simulated robot")
@@ -186,6 +191,7 @@ def drive(
     on_registered: Callable[[Registration, PalpationController], None] | None = None,
     stop_request: Callable[[], str | None] | None = None,
     region: Literal["commanded", "registered"] = "commanded",
+    on_controller: Callable[[PalpationController], None] | None = None,
 ) -> RunOutcome:
     """Run ``spec`` on ``robot`` (entered, not yet enabled) with ``probe``.
 
@@ -199,17 +205,29 @@ def drive(
     and its grid must stay the one the log was recorded on) or the ``registered`` one
     (the corners projected on the registered plane). ``stop_request`` (returns a reason or
     None) is the controller's operator stop (:class:`palpate.robot.safety.PalpationController`).
+    The registration runs through a controller of its own over the expected plane (its
+    checks and safe stop; ``on_controller(controller)`` is called with each controller as
+    it is made, so a caller can record the safe stop of whichever faulted). A sensor
+    with ``tare()`` (the PALP probe) is tared once the arm is homed, the tip in the air.
     """
     if not robot.enable():
         raise RobotError(f"robot_state: could not enable {robot.name}")
     if not robot.home():
         raise RobotError(f"robot_state: could not home {robot.name}")
+    tare = getattr(probe, "tare", None)
+    if callable(tare):
+        tare()
     limits = spec.limits
     pose = spec.phantom.plane()
     corners = pose.to_robot(region_corners(spec.width, spec.height), 0.0)
-    reg = register_tissue_plane(robot, probe, corners, approach=pose.normal, state_timeout=limits.state_timeout)
+    guard = PalpationController(robot, probe, pose, spec.workspace(), limits, stop_request=stop_request)
+    if on_controller is not None:
+        on_controller(guard)
+    reg = register_tissue_plane(robot, probe, corners, approach=pose.normal, state_timeout=limits.state_timeout, controller=guard)
     ws = spec.workspace() if region == "commanded" else reg.workspace(nx=spec.nx, ny=spec.ny)
     ctrl = PalpationController(robot, probe, reg.plane, ws, limits, stop_request=stop_request)
+    if on_controller is not None:
+        on_controller(ctrl)
     if on_registered is not None:
         on_registered(reg, ctrl)
     if not recorded:  # the probe is lowered at the region's corner
@@ -281,7 +299,10 @@ def execute(
         recorded = [row_to_sample(r) for r in store.rows(session_id)]
         if recorded and [s.seq for s in recorded] != list(range(len(recorded))):
             raise StoreError(f"session {session_id}: stored seqs are not contiguous from 0; the log is inconsistent")
-        robot, probe, _ = open_world(spec, store)
+        from palpate.runs.hardware import open_rig
+
+        rig = open_rig(spec, store)
+        robot, probe = rig.robot, rig.sensor
         store.set_status(session_id, "running", "resumed" if recorded else "")
         ws = spec.workspace()
 
@@ -295,25 +316,43 @@ def execute(
 
         def registered(reg: Registration, ctrl: PalpationController) -> None:
             store.set_plane(session_id, {**reg.plane.to_dict(), "residual": reg.residual, "contacts": reg.contacts.tolist()})
-            controller.append(ctrl)
 
         try:
             with robot:
                 result = drive(spec, robot, probe, sink=sink, recorded=recorded, on_registered=registered,
-                               stop_request=stop_request).session
-        except (RobotError, DataError) as exc:
-            kind = "robot_fault" if isinstance(exc, RobotError) else "data"
+                               stop_request=stop_request, on_controller=controller.append).session
+        except (RobotError, DataError, ProbeError) as exc:
+            kind = "robot_fault" if isinstance(exc, RobotError) else "probe" if isinstance(exc, ProbeError) else "data"
             reason = str(exc) if str(exc).startswith(("robot_", "contact", "store", "probe_", "operator_")) else f"{kind}: {exc}"
-            _record_safe_stop(store, session_id, controller[0] if controller else None)
+            _record_safe_stop(store, session_id, controller[-1] if controller else None)
             store.set_status(session_id, "interrupted", reason)
+            if isinstance(exc, ProbeLost) and reason.startswith("probe_lost"):
+                _try_reconnect(store, session_id, probe)
             raise
         except StoreError as exc:  # the log cannot take a sample: stopped, nothing acknowledged
             with contextlib.suppress(StoreError):
-                _record_safe_stop(store, session_id, controller[0] if controller else None)
+                _record_safe_stop(store, session_id, controller[-1] if controller else None)
                 store.set_status(session_id, "interrupted", f"store: {exc}")
             raise
+        finally:
+            rig.close()
         store.set_status(session_id, "complete")
         return result
+
+
+def _try_reconnect(store: SessionStore, session_id: str, sensor: Sensor) -> None:
+    """After a lost probe and the safe stop: the sensor's bounded reconnect (when it has
+    one), logged as a ``probe_reconnect`` event. It moves nothing: the session stays
+    interrupted, and only ``session resume`` (re-homing and re-registering) goes on."""
+    reconnect = getattr(sensor, "reconnect", None)
+    if not callable(reconnect):
+        return
+    try:
+        tries = reconnect()
+    except ProbeError as exc:
+        store.event(session_id, "probe_reconnect", f"the probe did not come back: {exc}")
+        return
+    store.event(session_id, "probe_reconnect", f"the probe came back after {len(tries)} tries; resume with palpate session resume {session_id}")
 
 
 def _record_safe_stop(store: SessionStore, session_id: str, controller: PalpationController | None) -> None:

@@ -59,9 +59,12 @@ class TissueSpec:
     region's centre), with ``noise`` (fraction of the stiffness range), ``bias``
     (fraction per m) and ``slope`` (1/m). ``kind="recording"``: the stiffness map of the
     recording imported as session ``session`` in the same log, with ``noise`` added.
+    ``kind="unknown"``: real tissue on a real robot whose tumor is not known (no error
+    metrics); on a real robot a ``sigmoid`` tissue is the phantom's known tumor, the
+    ground truth the error is measured against, and nothing is simulated.
     """
 
-    kind: Literal["sigmoid", "recording"] = "sigmoid"
+    kind: Literal["sigmoid", "recording", "unknown"] = "sigmoid"
     shape: str = "disk"
     area: float | None = None
     center: tuple[float, float] | None = None
@@ -73,9 +76,11 @@ class TissueSpec:
     slope: float = 1400.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("sigmoid", "recording"):
-            raise ConfigError(f"unknown tissue kind {self.kind!r}; expected 'sigmoid' or 'recording'")
-        if self.kind == "sigmoid":
+        if self.kind not in ("sigmoid", "recording", "unknown"):
+            raise ConfigError(f"unknown tissue kind {self.kind!r}; expected 'sigmoid', 'recording' or 'unknown'")
+        if self.kind == "unknown":
+            pass
+        elif self.kind == "sigmoid":
             if self.shape == "wkt":
                 if not isinstance(self.wkt, str):
                     raise ConfigError("a 'wkt' tumor needs its polygon in TissueSpec.wkt")
@@ -139,8 +144,15 @@ class RobotSpec:
             except TypeError as exc:
                 raise ConfigError(f"RobotSpec.faults: {exc}") from exc
 
+    @property
+    def simulated(self) -> bool:
+        """Whether the URL names the simulated robot (``sim://``)."""
+        return self.url.startswith("sim:")
+
     def options(self) -> dict[str, Any]:
-        """The keyword options of :func:`palpate.robot.urls.open_robot`."""
+        """The keyword options of :func:`palpate.robot.urls.open_robot` (none for a real arm)."""
+        if not self.simulated:
+            return {}
         out: dict[str, Any] = {"position_error": self.position_error, "seed": self.seed}
         if self.faults is not None:
             out["faults"] = self.faults
@@ -159,16 +171,37 @@ class RobotSpec:
 
 @dataclass(frozen=True)
 class ProbeSpec:
-    """The simulated probe: its noise ``seed``."""
+    """The probe: its ``url`` (``sim://``: the simulated probe reading the simulated
+    tissue, with noise ``seed``; ``serial:///dev/ttyACM0`` or any pyserial URL: the PALP
+    probe) and the path of its ``calibration`` file (JSON,
+    :meth:`palpate.probe.calibration.Calibration.save`; None: the nominal map)."""
 
     seed: int = 0
+    url: str = "sim://"
+    calibration: str | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)):
             raise ConfigError(f"ProbeSpec.seed must be an integer; got {self.seed!r}")
+        if not isinstance(self.url, str) or not self.url:
+            raise ConfigError(f"ProbeSpec.url must be a probe URL (sim://, serial:///dev/ttyACM0); got {self.url!r}")
+        if self.calibration is not None and (not isinstance(self.calibration, str) or not self.calibration):
+            raise ConfigError(f"ProbeSpec.calibration must be a file path or None; got {self.calibration!r}")
+        if self.simulated and self.calibration is not None:
+            raise ConfigError("the simulated probe (sim://) takes no calibration file; it is for a PALP on a serial port")
+
+    @property
+    def simulated(self) -> bool:
+        """Whether the URL names the simulated probe (``sim://``)."""
+        return self.url.startswith("sim:")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"seed": self.seed}
+        d: dict[str, Any] = {"seed": self.seed}
+        if not self.simulated:
+            d["url"] = self.url
+        if self.calibration is not None:
+            d["calibration"] = self.calibration
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ProbeSpec:
@@ -231,6 +264,15 @@ class RunSpec:
             raise ConfigError(f"depth {self.depth * 1e3:.2f} mm exceeds max_indentation {lim.max_indentation * 1e3:.2f} mm")
         if self.speed > lim.max_speed:
             raise ConfigError(f"speed {self.speed * 1e3:.2f} mm/s exceeds max_speed {lim.max_speed * 1e3:.2f} mm/s")
+        if self.robot.simulated != self.probe.simulated:
+            raise ConfigError(
+                f"robot {self.robot.url!r} and probe {self.probe.url!r} do not go together: the simulated robot reads the "
+                "simulated tissue (--probe sim://), a real arm the PALP probe on its port (--probe serial:///dev/ttyACM0)"
+            )
+        if self.robot.simulated and self.tissue.kind == "unknown":
+            raise ConfigError("a simulated run needs a simulated tissue (a tumor or a recording), not 'unknown'")
+        if not self.robot.simulated and self.tissue.kind == "recording":
+            raise ConfigError("a recording's map is a simulated tissue; a real arm palpates real tissue (--tumor, or unknown)")
 
     def safety_limits(self) -> SafetyLimits:
         return self.limits
