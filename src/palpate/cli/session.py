@@ -282,14 +282,33 @@ def import_cmd(db: Path, source: str, no_detrend: bool) -> None:
 @session_group.command("show")
 @_db_option
 @click.argument("session_id")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help="PNG to draw (default: SESSION_ID.png).")
-def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
-    """Summarise a session and draw its stiffness map and boundary (PNG)."""
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="File to write (default: SESSION_ID.png, .geojson, .wkt.csv, .npz or .nc).")
+@click.option("--format", "fmt", type=click.Choice(["png", "geojson", "wkt", "npz", "netcdf"]), default="png", show_default=True,
+              help="png: the figure; geojson, wkt (a CSV of name and WKT): the boundary and the confident sets; "
+                   "npz, netcdf: the mean and sigma maps.")
+@click.option("--frame", type=click.Choice(["tissue", "robot"]), default="tissue", show_default=True,
+              help="Coordinates of the shapes, mm: on the tissue plane (u, v) or in the robot frame (x, y, z).")
+def show_cmd(db: Path, session_id: str, output: Path | None, fmt: str, frame: str) -> None:
+    """Summarise a session and draw its stiffness map and boundary (PNG), or export its
+    boundary, confident sets and maps (--format)."""
     import numpy as np
 
     from palpate.runs.maps import delaunay_map, map_region, plot_samples_map
     from palpate.runs.runner import RunSpec, build_tissue, replay
 
+    if fmt != "png":
+        from palpate.runs.outputs import session_outputs, write_output
+
+        suffix = {"geojson": ".geojson", "wkt": ".wkt.csv", "npz": ".npz", "netcdf": ".nc"}[fmt]
+        target = output or Path(f"{session_id}{suffix}")
+        if fmt in ("npz", "netcdf") and frame != "tissue":
+            raise click.BadParameter("the maps are on the tissue grid; --frame robot is for geojson and wkt", param_hint="'--frame'")
+        with _open(db, create=False, readonly=True) as store:
+            outputs = session_outputs(store, session_id)
+        write_output(outputs, fmt, target, frame=frame)  # type: ignore[arg-type]
+        click.echo(f"wrote {target} ({fmt}{'' if fmt in ('npz', 'netcdf') else ', ' + frame + ' frame, mm'})")
+        return
     out = output or Path(f"{session_id}.png")
     with _open(db, create=False, readonly=True) as store:
         info = store.info(session_id)

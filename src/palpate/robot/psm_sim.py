@@ -22,7 +22,8 @@ arm's tip, pressing a simulated phantom (``--palp-phantom disk|horseshoe`` of
 ``--palp-area-cm2``, a ``--palp-region-mm W,H`` region whose first corner is
 ``--palp-origin-mm X,Y,Z`` in the robot frame, ``--palp-tilt-deg``, ``--palp-yaw-deg``):
 below the surface the tip deflects by the indentation times a compliance that grows from
-0.3 in soft tissue to 0.7 over the tumor (the tissue's sigmoid, with ``--palp-noise``),
+0.05 in soft tissue to 0.7 over the tumor (the tissue's sigmoid, with ``--palp-noise``;
+soft tissue barely deflects the tip, as the simulated tissue's stiffness is near 0 there),
 so a lab's whole stack (the dVRK adapter, the serial reader) runs on one computer.
 
 Test hooks: ``/ARM/sim/palp_unplug`` (``std_msgs/Empty``: close the PALP's
@@ -34,6 +35,7 @@ for stale-state tests) and ``/ARM/sim/fault`` (``std_msgs/Empty``: enter FAULT).
 from __future__ import annotations
 
 import argparse
+import collections
 import threading
 import time
 from typing import Any
@@ -41,6 +43,8 @@ from typing import Any
 import numpy as np
 
 MODES = ("on-change", "periodic")
+#: The simulated PALP's compliance (deflection per indentation) in soft tissue and over the tumor.
+SOFT, HARD = 0.05, 0.7
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -60,7 +64,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--palp-origin-mm", default="-27,-24.5,-100", help="the region's first corner X,Y,Z, mm, robot frame")
     ap.add_argument("--palp-tilt-deg", type=float, default=0.0)
     ap.add_argument("--palp-yaw-deg", type=float, default=0.0)
-    ap.add_argument("--palp-noise", type=float, default=0.05, help="the tissue's noise, a fraction of its range")
+    ap.add_argument("--palp-noise", type=float, default=0.02, help="the tissue's noise, a fraction of its range")
     ap.add_argument("--palp-seed", type=int, default=0)
     args = ap.parse_args(argv)
     if not args.rate > 0:
@@ -180,8 +184,9 @@ def main(argv: list[str] | None = None) -> None:
         state["frozen"] = bool(m.data)
 
     palp = None
+    track: collections.deque[tuple[float, np.ndarray]] = collections.deque(maxlen=int(2 * args.rate) + 2)
     if args.palp_port_file:
-        palp = _start_palp(args, lambda: _tip(lock, advance))
+        palp = _start_palp(args, lambda times: _tip_at(lock, advance, track, times))
         rospy.Subscriber(ns + "/sim/palp_unplug", Empty, lambda _: palp.unplug(), queue_size=1)
 
     pub_m = rospy.Publisher(ns + "/measured_cp", PoseStamped, queue_size=1)
@@ -211,6 +216,7 @@ def main(argv: list[str] | None = None) -> None:
             state["republish"] = False
             t = stamp()
             meas = Pose(r.true_position())
+            track.append((time.time(), meas.position.copy()))
             sp = Pose(r._commanded_now() + sp_offset)
         if not state["frozen"]:
             pub_m.publish(pose_to_msg(meas, stamp=t))
@@ -226,9 +232,17 @@ def main(argv: list[str] | None = None) -> None:
         palp.close()
 
 
-def _tip(lock: threading.Lock, advance: Any) -> Any:
+def _tip_at(lock: threading.Lock, advance: Any, track: collections.deque[tuple[float, np.ndarray]], times: Any) -> Any:
+    """The tip's positions (n, 3) at wall-clock ``times`` (n,): interpolated in the poses
+    the loop published, the latest one now (a block of PALP samples sent late still
+    follows the tip as it moved)."""
     with lock:
-        return advance().true_position()
+        now, here = time.time(), advance().true_position()
+        hist = [*track, (now, here)]
+    ts = np.array([t for t, _ in hist])
+    ps = np.array([p for _, p in hist])
+    t = np.clip(np.asarray(times, dtype=np.float64), ts[0], ts[-1])
+    return np.column_stack([np.interp(t, ts, ps[:, k]) for k in range(3)])
 
 
 def _numbers(text: str, n: int, what: str) -> list[float]:
@@ -260,14 +274,14 @@ def _start_palp(args: argparse.Namespace, tip: Any) -> Any:
 
     def deflection(t: Any) -> Any:
         n = len(np.atleast_1d(t))
-        uv, depth = plane.to_tissue(tip())
-        d = float(depth[0])
-        if d <= 0:
-            return np.zeros(n)
-        s = np.clip(tissue.measure(np.repeat(uv, n, axis=0), rng), -0.5, 1.5)
-        return np.minimum(d * (0.3 + 0.4 * s), HARD_STOP_M)
+        now = time.time()
+        uv, depth = plane.to_tissue(tip(now - (n - 1 - np.arange(n)) / rate_hz))  # the block's samples, 1/rate apart
+        s = np.clip(tissue.measure(uv, rng), -0.5, 1.5)
+        return np.clip(depth * (SOFT + (HARD - SOFT) * s), 0.0, HARD_STOP_M)
 
-    palp = PtyPalp(SimulatedPalp(deflection, rng=args.palp_seed))
+    device = SimulatedPalp(deflection, rng=args.palp_seed)
+    rate_hz = device.model.rate_hz
+    palp = PtyPalp(device)
     palp.start()
     tmp = Path(args.palp_port_file + ".tmp")
     tmp.write_text(palp.port)
