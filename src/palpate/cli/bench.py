@@ -58,19 +58,23 @@ def scale(cases: tuple[str, ...], tumor: str, noise: float, seed: int, live_max:
     The exact raster reference takes about a minute and 1.1 GiB.
     """
     from palpate.bench.cases import live_case, raster_case
+    from palpate.cli.progress import tracked
 
     results = []
-    if "raster" in cases:
-        r = raster_case(tumor, noise=noise, seed=seed)
-        if not as_json:
-            click.echo(r.line())
-        results.append(r)
-    if "live" in cases:
-        marks = tuple(sorted({m for m in (500, 1000, 2000, live_max) if m <= live_max}))
-        for r in live_case(marks, seed=seed):
+    with tracked("bench scale", len(set(cases)), quiet=as_json, unit="cases") as bar:
+        if "raster" in cases:
+            r = raster_case(tumor, noise=noise, seed=seed)
             if not as_json:
                 click.echo(r.line())
             results.append(r)
+            bar.advance()
+        if "live" in cases:
+            marks = tuple(sorted({m for m in (500, 1000, 2000, live_max) if m <= live_max}))
+            for r in live_case(marks, seed=seed):
+                if not as_json:
+                    click.echo(r.line())
+                results.append(r)
+            bar.advance()
     _report(results, as_json=as_json, output=output, lines_printed=True)
 
 
@@ -82,6 +86,9 @@ def scale(cases: tuple[str, ...], tumor: str, noise: float, seed: int, live_max:
 def sweep(trials: int, seed: int, as_json: bool, output: Path | None) -> None:
     """Sweep throughput (trials/s) on 1 and 2 local worker processes; ratio against 1."""
     from palpate.bench.cases import sweep_case
+    from palpate.cli.progress import tracked
 
-    _report(sweep_case(trials=trials, seed=seed), as_json=as_json, output=output)
+    with tracked("bench sweep", None, quiet=as_json):
+        results = sweep_case(trials=trials, seed=seed)
+    _report(results, as_json=as_json, output=output)
 

@@ -6,9 +6,11 @@ reads off a ruler); :func:`palpate.cli.options.mm` is the one place they become 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +65,23 @@ def _ack_printer(enabled: bool) -> Any:
         sys.stdout.flush()
 
     return ack
+
+
+@contextlib.contextmanager
+def _progress(sid: str, ack: bool) -> Iterator[Callable[[int], None]]:
+    """The run's commit callback: the progress bar (samples committed, on a terminal)
+    and, with ``--ack``, ``ack SEQ`` on stdout."""
+    from palpate.cli.progress import tracked
+
+    printer = _ack_printer(ack)
+    with tracked(f"session {sid}", None, unit="samples") as bar:
+
+        def on_commit(seq: int) -> None:
+            bar.update(completed=seq + 1)
+            if printer is not None:
+                printer(seq)
+
+        yield on_commit
 
 
 @session_group.command("run")
@@ -167,7 +186,8 @@ def run_cmd(
             view = LiveServer(db, sid, stop=operator.request, port=live_port).start()
             click.echo(f"live view: {view.url}", err=True)
         try:
-            execute(store, sid, on_commit=_ack_printer(ack), stop_request=AnyStop(operator, FileStopRequest(db, sid)))
+            with _progress(sid, ack) as on_commit:
+                execute(store, sid, on_commit=on_commit, stop_request=AnyStop(operator, FileStopRequest(db, sid)))
         finally:
             if view is not None:
                 view.close()
@@ -183,8 +203,9 @@ def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool) ->
     """Resume an interrupted session from its last committed measurement."""
     from palpate.runs.runner import execute
 
-    with _open(db, create=False) as store:
-        execute(store, session_id, on_commit=_ack_printer(ack), allow_code_change=allow_code_change)
+    with _open(db, create=False) as store, _progress(session_id, ack) as on_commit:
+        execute(store, session_id, on_commit=on_commit, allow_code_change=allow_code_change)
+    with _open(db, create=False, readonly=True) as store:
         _summary(store, session_id)
 
 

@@ -48,7 +48,10 @@ def sweep(config: Path, jobs: int, scheduler: str | None, results_path: Path | N
     con = console()
     specs = load_sweep_config(config)
     path = results_path or out_dir / "sweep.jsonl"
-    results = run_sweep(specs, jobs=jobs, scheduler=scheduler, results_path=path)
+    from palpate.cli.progress import tracked
+
+    with tracked("sweep", len(specs), unit="trials") as bar:
+        results = run_sweep(specs, jobs=jobs, scheduler=scheduler, results_path=path, on_result=bar.done)
     varying = _varying_fields([r.spec for r in results])
     groups: dict[tuple[Any, ...], list[Any]] = {}
     for r in results:

@@ -22,10 +22,10 @@ from palpate.cli.options import (
     jobs_option,
     json_option,
     out_dir_option,
-    progress,
     seed_option,
     template_config,
 )
+from palpate.cli.progress import tracked
 from palpate.cli.sweep import scheduler_option
 
 __all__ = ["table31", "table32", "convergence", "compare"]
@@ -87,12 +87,11 @@ def table31(trials: int, jobs: int, seed: int, out_dir: Path, lengthscale: float
 def _tracked(con: Any, label: str, total: int) -> Iterator[tuple[Any, Callable[[int, Any], None]]]:
     """A progress bar over ``total`` trials and the level-fit fallbacks they report:
     yields ``(fallbacks, on_result)``, ``on_result(i, result)`` for each finished trial."""
-    with count_fallbacks() as fallbacks, progress(con) as bar:
-        task = bar.add_task(label, total=total)
+    with count_fallbacks() as fallbacks, tracked(label, total, unit="trials") as bar:
 
         def done(i: int, r: Any) -> None:
             fallbacks.add_result(r)
-            bar.advance(task)
+            bar.advance()
 
         yield fallbacks, done
 
@@ -249,7 +248,9 @@ def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: 
         f"Table 3.2, simulated dVRK: 5.4 x 4.9 cm, alpha 0.7, 5 mm/s, probe noise {noise:.0%}, "
         f"positioning error {position_error_mm:g} mm, grid {grid}x{grid}, seed {seed}, {trials} ILS-UCB trials"
     )
-    res = run_table32(cfg, echo=None if as_json else click.echo)
+    n = len(cfg.tumors) * (2 + cfg.trials)
+    with tracked("Table 3.2", n, quiet=as_json, unit="runs") as bar:
+        res = run_table32(cfg, echo=None if as_json else click.echo, on_run=lambda _name: bar.advance())
     ok = True
     for tumor, rows in res.items():
         th = THESIS_TABLE32[tumor]

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -153,7 +154,7 @@ def _raster(cfg: Table32Config, tumor: str, spacing: float, name: str) -> Method
     return res
 
 
-def _ils(cfg: Table32Config, tumor: str) -> MethodResult:
+def _ils(cfg: Table32Config, tumor: str, *, on_trial: Callable[[], None] | None = None) -> MethodResult:
     res = MethodResult("ils-ucb", tumor)
     for trial in range(cfg.trials):
         t0 = time.perf_counter()
@@ -169,19 +170,24 @@ def _ils(cfg: Table32Config, tumor: str) -> MethodResult:
         res.selected.append(sc.n_initial + sc.iterations * sc.batch_size)
         res.path_m.append(out.controller.path_length)
         res.wall_s.append(time.perf_counter() - t0)
+        if on_trial is not None:
+            on_trial()
     return res
 
 
-def run_table32(cfg: Table32Config | None = None, *, echo: Any = None) -> dict[str, list[MethodResult]]:
-    """Run the protocol for each phantom; returns {tumor: [raster, raster 1/mm, ils-ucb]}."""
+def run_table32(cfg: Table32Config | None = None, *, echo: Any = None, on_run: Callable[[str], None] | None = None) -> dict[str, list[MethodResult]]:
+    """Run the protocol for each phantom; returns {tumor: [raster, raster 1/mm, ils-ucb]}.
+    ``on_run(method)`` is called after each run (two rasters and ``cfg.trials`` ILS-UCB
+    trials per phantom)."""
     cfg = cfg or Table32Config()
     out: dict[str, list[MethodResult]] = {}
+    tick = on_run or (lambda _name: None)
     for tumor in cfg.tumors:
-        rows = [
-            _raster(cfg, tumor, cfg.raster_spacing, "raster"),
-            _raster(cfg, tumor, 1e-3, "raster 1/mm"),
-            _ils(cfg, tumor),
-        ]
+        rows = [_raster(cfg, tumor, cfg.raster_spacing, "raster")]
+        tick("raster")
+        rows.append(_raster(cfg, tumor, 1e-3, "raster 1/mm"))
+        tick("raster 1/mm")
+        rows.append(_ils(cfg, tumor, on_trial=lambda: tick("ils-ucb")))
         out[tumor] = rows
         if echo:
             echo(f"  {tumor}: done")

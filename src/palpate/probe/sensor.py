@@ -205,7 +205,7 @@ class PalpSensor:
         self.max_force_n = None if max_force_n is None else float(max_force_n)
         #: Deflection subtracted from readings (metres), set by :meth:`tare`.
         self.baseline_m = 0.0
-        self._invalid: collections.deque[bool] = collections.deque(maxlen=invalid_window)
+        self._invalid: collections.deque[int] = collections.deque(maxlen=invalid_window)
         self._owns_probe = False
         #: Samples received so far.
         self.samples_seen = 0
@@ -289,13 +289,15 @@ class PalpSensor:
                     f"probe_force: sample seq {int(r.seq[i])} pushes {float(force[i]):.3f} N, above F_max "
                     f"{self.max_force_n:.3f} N (deflection {(float(r.deflection_m[i]) - self.baseline_m) * 1e3:.3f} mm)"
                 )
-        self._invalid.extend(((flags & EXCLUDED) != 0).tolist())
+        self._invalid.extend((flags & EXCLUDED).tolist())
         if len(self._invalid) == self._invalid.maxlen:
-            frac = sum(self._invalid) / len(self._invalid)
+            bad = [f for f in self._invalid if f]
+            frac = len(bad) / len(self._invalid)
             if frac > self.max_invalid_fraction:
+                why = collections.Counter(describe_flags(int(f)) for f in bad).most_common(3)
                 raise ProbeError(
                     f"probe_fault: {frac:.0%} of the last {len(self._invalid)} samples are invalid "
-                    f"(limit {self.max_invalid_fraction:.0%}): out of field or implausible"
+                    f"(limit {self.max_invalid_fraction:.0%}): " + ", ".join(f"{n} {k}" for k, n in why)
                 )
         if self.fault_on_rate_alarm and (flags[-1] & SampleFlag.RATE_ALARM):
             rm = getattr(self.probe, "rate_monitor", None)
