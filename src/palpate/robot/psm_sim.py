@@ -22,8 +22,9 @@ arm's tip, pressing a simulated phantom (``--palp-phantom disk|horseshoe`` of
 ``--palp-area-cm2``, a ``--palp-region-mm W,H`` region whose first corner is
 ``--palp-origin-mm X,Y,Z`` in the robot frame, ``--palp-tilt-deg``, ``--palp-yaw-deg``):
 below the surface the tip deflects by the indentation times a compliance that grows from
-0.05 in soft tissue to 0.7 over the tumor (the tissue's sigmoid, with ``--palp-noise``;
-soft tissue barely deflects the tip, as the simulated tissue's stiffness is near 0 there),
+0.05 in soft tissue to 0.7 over the tumor (the tissue's sigmoid, plus ``--palp-noise``
+per sample; soft tissue barely deflects the tip, as the simulated tissue's stiffness is
+near 0 there), the PALP adding its own 12.9 um noise,
 so a lab's whole stack (the dVRK adapter, the serial reader) runs on one computer.
 
 Test hooks: ``/ARM/sim/palp_unplug`` (``std_msgs/Empty``: close the PALP's
@@ -36,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import math
 import threading
 import time
 from typing import Any
@@ -45,6 +47,9 @@ import numpy as np
 MODES = ("on-change", "periodic")
 #: The simulated PALP's compliance (deflection per indentation) in soft tissue and over the tumor.
 SOFT, HARD = 0.05, 0.7
+#: Time constant of the tip's contact with the tissue, s: the simulated tip follows the arm
+#: smoothly (a servo step that arrives late moves the arm at once, never the tissue under it).
+TIP_LAG_S = 0.02
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -64,7 +69,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--palp-origin-mm", default="-27,-24.5,-100", help="the region's first corner X,Y,Z, mm, robot frame")
     ap.add_argument("--palp-tilt-deg", type=float, default=0.0)
     ap.add_argument("--palp-yaw-deg", type=float, default=0.0)
-    ap.add_argument("--palp-noise", type=float, default=0.02, help="the tissue's noise, a fraction of its range")
+    ap.add_argument("--palp-noise", type=float, default=0.0,
+                    help="noise added to the tissue's stiffness in each PALP sample, a fraction of its range (default 0: "
+                         "the probe's own 12.9 um noise only)")
     ap.add_argument("--palp-seed", type=int, default=0)
     args = ap.parse_args(argv)
     if not args.rate > 0:
@@ -258,7 +265,7 @@ def _start_palp(args: argparse.Namespace, tip: Any) -> Any:
 
     from palpate.geometry import Workspace
     from palpate.probe.links import PtyPalp
-    from palpate.probe.simulated import SimulatedPalp
+    from palpate.probe.simulated import PalpModel, SimulatedPalp
     from palpate.probe.spec import HARD_STOP_M
     from palpate.tissue.model import SigmoidTissue
     from palpate.tissue.phantoms import physical_phantom
@@ -272,16 +279,22 @@ def _start_palp(args: argparse.Namespace, tip: Any) -> Any:
     plane = TissuePlane.tilted(origin, tilt_deg=args.palp_tilt_deg, yaw_deg=args.palp_yaw_deg)
     rng = np.random.default_rng(args.palp_seed)
 
+    lag: dict[str, Any] = {"p": None}
+    rate_hz = PalpModel().rate_hz
+    keep = math.exp(-1.0 / (rate_hz * TIP_LAG_S))
+
     def deflection(t: Any) -> Any:
         n = len(np.atleast_1d(t))
         now = time.time()
-        uv, depth = plane.to_tissue(tip(now - (n - 1 - np.arange(n)) / rate_hz))  # the block's samples, 1/rate apart
-        s = np.clip(tissue.measure(uv, rng), -0.5, 1.5)
-        return np.clip(depth * (SOFT + (HARD - SOFT) * s), 0.0, HARD_STOP_M)
+        pos = tip(now - (n - 1 - np.arange(n)) / rate_hz)  # the block's samples, 1/rate apart
+        for i in range(n):  # the tissue and the tip follow the arm through a first-order lag
+            lag["p"] = pos[i] if lag["p"] is None else keep * lag["p"] + (1.0 - keep) * pos[i]
+            pos[i] = lag["p"]
+        uv, depth = plane.to_tissue(pos)
+        compliance = np.clip(SOFT + (HARD - SOFT) * tissue.measure(uv, rng), 0.0, 1.0)  # noise never lifts the tip
+        return np.minimum(np.maximum(depth, 0.0) * compliance, HARD_STOP_M)
 
-    device = SimulatedPalp(deflection, rng=args.palp_seed)
-    rate_hz = device.model.rate_hz
-    palp = PtyPalp(device)
+    palp = PtyPalp(SimulatedPalp(deflection, rng=args.palp_seed))
     palp.start()
     tmp = Path(args.palp_port_file + ".tmp")
     tmp.write_text(palp.port)
