@@ -46,6 +46,9 @@ pytestmark = [
 REGION = ["--width-mm", "20", "--height-mm", "20", "--grid", "40", "--tumor", "disk", "--area-cm2", "1.0"]
 PROTOCOL = ["--n-initial", "9", "--iterations", "3", "--batch-size", "5", "--speed-mm-s", "15"]
 ORIGIN_MM = "-10,-10,-100"
+#: The arm, with the adapter waiting up to 2 s (not 0.5 s) for a move to report busy: the
+#: simulated console shares 2 cores with the rest of the test run.
+ROBOT = "dvrk://PSM1?busy_start_timeout=2"
 #: How far apart the real-stack and simulated errors may be, percentage points of the
 #: search area: the spread of this small protocol's error over noise seeds is about 1.
 ERROR_TOLERANCE_PP = 3.0
@@ -135,7 +138,7 @@ def _palpate(env: dict[str, str], *args: str, timeout: float = 400) -> subproces
 
 
 def _lab_run(env: dict[str, str], db: Path, pty: str, calibration: str, *extra: str) -> list[str]:
-    return ["session", "run", "--db", str(db), "--robot", "dvrk://PSM1", "--probe", pty, "--calibration", calibration,
+    return ["session", "run", "--db", str(db), "--robot", ROBOT, "--probe", pty, "--calibration", calibration,
             "--yes", f"--origin-mm={ORIGIN_MM}", *REGION, *PROTOCOL, *extra]
 
 
