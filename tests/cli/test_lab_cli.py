@@ -4,6 +4,7 @@ session is stored or anything moves (one line on stderr, exit status 2)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 from click.testing import CliRunner
@@ -14,11 +15,11 @@ from palpate.runs.store import SessionStore
 LAB = ["--robot", "dvrk://PSM1", "--probe", "serial:///dev/ttyACM0", "--origin-mm=-27,-24.5,-100"]
 
 
-def _err(r: object) -> str:
+def _err(r: Any) -> str:
     try:
-        return str(getattr(r, "stderr"))
+        return str(r.stderr)
     except ValueError:  # click < 8.2 mixes stderr into output
-        return str(getattr(r, "output"))
+        return str(r.output)
 
 
 @pytest.mark.parametrize(
