@@ -1,10 +1,9 @@
 """The robot and probe of a stored run, simulated or real, and what a run will do.
 
-:func:`open_rig` opens what a :class:`~palpate.runs.spec.RunSpec` names: the simulated
-robot with the probe reading the simulated tissue (``sim://`` for both), or a real arm
-(``dvrk://PSM1``) with the PALP probe on its serial port read through
+:func:`open_real` opens the real arm (``dvrk://PSM1``) and the PALP probe on its
+serial port that a :class:`~palpate.runs.spec.RunSpec` names, the probe read through
 :class:`~palpate.probe.sensor.PalpSensor` (its calibration file, ``F_max`` checked on
-every streamed sample). :func:`motion_plan` is the text ``session run`` prints before
+every streamed sample); :func:`palpate.runs.runner.open_rig` opens either kind. :func:`motion_plan` is the text ``session run`` prints before
 any motion: the region's corners in the robot frame, the speeds, the limits, ``F_max``.
 """
 
@@ -12,21 +11,18 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
 
 from palpate.errors import ConfigError
-from palpate.geometry import Shape
 from palpate.probe.calibration import Calibration
-from palpate.probe.sensor import PalpSensor, Sensor
+from palpate.probe.sensor import PalpSensor
 from palpate.robot.interface import Robot
 from palpate.robot.safety import max_contact_force
 from palpate.runs.protocol import region_corners
 from palpate.runs.spec import RunSpec
-from palpate.runs.store import SessionStore
 
-__all__ = ["Rig", "open_rig", "load_calibration", "default_max_force", "motion_plan", "REGISTRATION_SPEED", "REGISTRATION_CLEARANCE"]
+__all__ = ["open_real", "load_calibration", "default_max_force", "motion_plan", "REGISTRATION_SPEED", "REGISTRATION_CLEARANCE"]
 
 #: The plane registration's descent speed, m/s, and its start height above each corner, m
 #: (:func:`palpate.robot.routines.register_tissue_plane`'s defaults).
@@ -34,17 +30,6 @@ REGISTRATION_SPEED = 2e-3
 REGISTRATION_CLEARANCE = 5e-3
 #: How far below a corner the registration's descent may go before it gives up, m.
 REGISTRATION_MAX_DESCENT = 12e-3
-
-
-@dataclass
-class Rig:
-    """An opened robot (entered by the caller) and sensor, the true tumor (None when not
-    known) and ``close`` (closes the sensor, if it was opened here)."""
-
-    robot: Robot
-    sensor: Sensor
-    shape: Shape | None
-    close: Callable[[], None]
 
 
 def load_calibration(path: str | Path) -> Calibration:
@@ -64,15 +49,13 @@ def default_max_force() -> float:
     return max_contact_force()
 
 
-def open_rig(spec: RunSpec, store: SessionStore | None = None) -> Rig:
-    """Open the robot and the sensor of ``spec`` (the robot not entered, not enabled)."""
+def open_real(spec: RunSpec) -> tuple[Robot, PalpSensor]:
+    """The real arm (not entered, not enabled) and the PALP probe (opened, its calibration
+    file loaded, ``F_max`` on every streamed sample) of a ``spec`` that names them."""
     from palpate.robot.urls import open_robot
-    from palpate.runs.runner import build_tissue, open_world
 
     if spec.robot.simulated:
-        robot, probe, shape = open_world(spec, store)
-        return Rig(robot, probe, shape, lambda: None)
-    _, shape = build_tissue(spec.tissue, spec.workspace(), store)
+        raise ConfigError(f"open_real opens a real arm; {spec.robot.url!r} is the simulated one")
     calibration = None if spec.probe.calibration is None else load_calibration(spec.probe.calibration)
     robot = open_robot(spec.robot.url, **spec.robot.options())
     try:
@@ -86,7 +69,7 @@ def open_rig(spec: RunSpec, store: SessionStore | None = None) -> Rig:
         with contextlib.suppress(Exception):
             robot.close()
         raise
-    return Rig(robot, sensor, shape, sensor.close)
+    return robot, sensor
 
 
 def _mm(v: float) -> str:

@@ -34,6 +34,7 @@ from palpate.robot.safety import PalpationController, Sample, SampleSink, slide_
 from palpate.robot.sim import SimulatedRobot
 from palpate.robot.urls import open_robot
 from palpate.runs import protocol
+from palpate.runs.hardware import open_real
 from palpate.runs.palpation import adaptive_palpation
 from palpate.runs.protocol import PhantomPose, physical_session_config, region_corners
 from palpate.runs.spec import ProbeSpec, RobotSpec, RunSpec, TissueSpec
@@ -52,6 +53,8 @@ __all__ = [
     "drive",
     "physical_session_config",
     "open_world",
+    "open_rig",
+    "Rig",
     "replay",
     "build_tissue",
     "sample_to_row",
@@ -166,6 +169,28 @@ def open_world(spec: RunSpec, store: SessionStore | None = None) -> tuple[Simula
         raise ConfigError(f"{spec.robot.url!r} did not open a simulated robot")
     probe = TissueProbe(robot, spec.phantom.plane(), tissue, seed=spec.probe.seed)
     return robot, probe, shape
+
+
+@dataclass
+class Rig:
+    """An opened robot (entered by the caller) and sensor, the true tumor (None when not
+    known) and ``close`` (closes the sensor, if it was opened here)."""
+
+    robot: Robot
+    sensor: Sensor
+    shape: Shape | None
+    close: Callable[[], None]
+
+
+def open_rig(spec: RunSpec, store: SessionStore | None = None) -> Rig:
+    """The robot and sensor of ``spec``: :func:`open_world` for the simulation, or the real
+    arm and the PALP probe (:func:`palpate.runs.hardware.open_real`)."""
+    if spec.robot.simulated:
+        robot, probe, shape = open_world(spec, store)
+        return Rig(robot, probe, shape, lambda: None)
+    _, shape = build_tissue(spec.tissue, spec.workspace(), store)
+    real, sensor = open_real(spec)
+    return Rig(real, sensor, shape, sensor.close)
 
 
 @dataclass
@@ -299,8 +324,6 @@ def execute(
         recorded = [row_to_sample(r) for r in store.rows(session_id)]
         if recorded and [s.seq for s in recorded] != list(range(len(recorded))):
             raise StoreError(f"session {session_id}: stored seqs are not contiguous from 0; the log is inconsistent")
-        from palpate.runs.hardware import open_rig
-
         rig = open_rig(spec, store)
         robot, probe = rig.robot, rig.sensor
         store.set_status(session_id, "running", "resumed" if recorded else "")
