@@ -208,7 +208,9 @@ def report_html(store: SessionStore, session_id: str) -> str:
         ("palpate version", palpate_version()),
         ("code hash", info.code_hash),
         ("robot", f"{spec.robot.url} {json.dumps(spec.robot.to_dict(), sort_keys=True)}"),
-        ("probe", "simulated tissue probe (a sensor reading the simulated phantom)" if spec.robot.url.startswith("sim:") else "see the run's spec"),
+        ("probe", "simulated tissue probe (a sensor reading the simulated phantom)" if spec.probe.simulated
+         else f"{spec.probe.url} (calibration: {spec.probe.calibration or 'nominal'}; F_max "
+              f"{'not checked' if spec.limits.max_force is None else format(spec.limits.max_force, '.3f') + ' N'})"),
         ("registered plane", "yes" if info.plane else "no"),
     ]
     if info.plane and "residual" in info.plane:
