@@ -199,10 +199,16 @@ def run_cmd(
 @click.argument("session_id")
 @click.option("--allow-code-change", is_flag=True, help="Resume although the code changed (recorded).")
 @click.option("--ack", is_flag=True, hidden=True, help="Print 'ack SEQ' after each commit.")
-def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool) -> None:
-    """Resume an interrupted session from its last committed measurement."""
-    from palpate.runs.runner import execute
+@click.option("--yes", is_flag=True, help="Do not ask before moving a real arm.")
+def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool, yes: bool) -> None:
+    """Resume an interrupted session from its last committed measurement (re-homing and
+    re-registering first; on a real arm, after the same confirmation as run)."""
+    from palpate.runs.runner import RunSpec, execute
 
+    with _open(db, create=False, readonly=True) as store:
+        info = store.info(session_id)
+    if info.status != "complete" and info.kind in ("adaptive", "raster"):
+        confirm_motion(RunSpec.from_dict(info.spec), yes=yes)
     with _open(db, create=False) as store, _progress(session_id, ack) as on_commit:
         execute(store, session_id, on_commit=on_commit, allow_code_change=allow_code_change)
     with _open(db, create=False, readonly=True) as store:
