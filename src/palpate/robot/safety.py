@@ -254,6 +254,7 @@ class PalpationController:
         self._off_track_since: float | None = None
         self._no_contact_since: float | None = None
         self._commanded: F64 | None = None  # last commanded tissue point (2,)
+        self._last_servo: F64 | None = None  # the last servo_cp goal (3,), until a move_cp follows
         self.path_length = 0.0
         #: What the safe stop did (None until a fault).
         self.safe_stop: SafeStop | None = None
@@ -369,6 +370,19 @@ class PalpationController:
             poll()
         except ProbeError as exc:
             self._probe_fail(exc)
+
+    def _settle_servo(self, *, patience: float = 0.5) -> None:
+        """Before a ``move_cp`` after a ``servo_cp`` stream: wait (at most ``patience`` s,
+        in ``servo_period`` steps) until the robot's setpoint is the last servo goal. A
+        console takes the two commands on different topics and may handle them out of
+        order; a servo goal handled after the move would cancel it. Nothing waits when
+        the setpoint is already there (the simulated robot: at once)."""
+        last, self._last_servo = self._last_servo, None
+        if last is None:
+            return
+        t_end = self.robot.now() + patience
+        while float(np.linalg.norm(self.robot.setpoint_cp().position - last)) > 2e-5 and self.robot.now() < t_end:
+            self.robot.sleep(self.servo_period)
 
     def _watch(self) -> None:
         """What a running transit checks every ``servo_period``: the probe's stream and the
@@ -573,6 +587,7 @@ class PalpationController:
                 self.robot.servo_cp(p0 + k * step * n)
             except RobotError as exc:
                 self._fail(RobotError(f"servo_cp refused: {exc}"))
+            self._last_servo = p0 + k * step * n
             reading = self._read_sensor(key + k)
             if reading.deflection > HARD_STOP - HARD_STOP_MARGIN:
                 self._fail(RobotError(f"probe_fault: tip near its hard stop: deflection {reading.deflection * 1e3:.2f} mm"), kind="probe")
@@ -594,6 +609,7 @@ class PalpationController:
         dist = float(np.linalg.norm(goal - start))
         if timeout is None:
             timeout = 2.0 * dist / self.limits.max_speed + 5.0
+        self._settle_servo()
         try:
             handle = self.robot.move_cp(goal)
             ok = self._wait(handle, timeout)
@@ -681,6 +697,7 @@ class PalpationController:
                     self.robot.servo_cp(goal)
                 except RobotError as exc:
                     self._fail(RobotError(f"servo_cp refused: {exc}"))
+                self._last_servo = goal
                 self._track(self.robot.now(), goal)
             self.path_length += seg
             prev = q
