@@ -6,14 +6,17 @@ reads off a ruler); :func:`palpate.cli.options.mm` is the one place they become 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import click
 
+from palpate.cli.lab import confirm_motion, lab_fields, lab_options, pop_lab_options
 from palpate.cli.main import PalpateGroup
 from palpate.cli.options import (
     Quantity,
@@ -76,12 +79,30 @@ def _ack_printer(enabled: bool) -> Any:
     return ack
 
 
+@contextlib.contextmanager
+def _progress(sid: str, ack: bool) -> Iterator[Callable[[int], None]]:
+    """The run's commit callback: the progress bar (samples committed, on a terminal)
+    and, with ``--ack``, ``ack SEQ`` on stdout."""
+    from palpate.cli.progress import tracked
+
+    printer = _ack_printer(ack)
+    with tracked(f"session {sid}", None, unit="samples") as bar:
+
+        def on_commit(seq: int) -> None:
+            bar.update(completed=seq + 1)
+            if printer is not None:
+                printer(seq)
+
+        yield on_commit
+
+
 @session_group.command("run")
 @_db_option
 @click.option("--protocol", type=click.Choice(["adaptive", "raster"]), default="adaptive", show_default=True,
               help="An adaptive session sliding between the batch points, or a raster scan.")
-@click.option("--tumor", type=click.Choice(["disk", "horseshoe"]), default="disk", show_default=True,
-              help="The simulated phantom's tumor.")
+@click.option("--tumor", type=click.Choice(["disk", "horseshoe", "unknown"]), default=None,
+              help="The phantom's tumor: simulated, or on a real arm the known one the error is measured against "
+                   "(default: disk simulated, unknown on a real arm).")
 @click.option("--area-cm2", type=Quantity("cm²", min=0, min_open=True, metavar="CM2"), default=None,
               help="Tumor area, cm² (default: 1.84 disk, 3.84 horseshoe).")
 @click.option("--recording", "recording", default=None, help="Use an imported recording's map as the tissue (its session id).")
@@ -96,7 +117,8 @@ def _ack_printer(enabled: bool) -> Any:
               help="Indentation depth, mm.")
 @click.option("--position-error-mm", type=Quantity("mm", min=0), default=1.0, show_default=True,
               help="The simulated robot's RMS positioning error, mm.")
-@click.option("--robot", default="sim://PSM1", show_default=True, help="Robot URL (sim://PSM1, or a dVRK arm).")
+@click.option("--robot", default="sim://PSM1", show_default=True, help="Robot URL: sim://PSM1, or a dVRK arm: dvrk://PSM1.")
+@lab_options
 @click.option("--id", "session_id", default=None, help="Session id (default: random).")
 @click.option("--ack", is_flag=True, hidden=True, help="Print 'ack SEQ' after each commit.")
 @click.option("--live", is_flag=True, help="Serve a live view with a stop button on 127.0.0.1 (the [live] extra).")
@@ -104,7 +126,7 @@ def _ack_printer(enabled: bool) -> Any:
 def run_cmd(
     db: Path,
     protocol: str,
-    tumor: str,
+    tumor: str | None,
     area_cm2: float | None,
     recording: str | None,
     width_mm: float,
@@ -138,13 +160,15 @@ def run_cmd(
     from palpate.runs.protocol import physical_session_config
     from palpate.runs.runner import execute, start_run
 
-    if not robot.startswith("sim:"):
-        raise click.BadParameter(f"session runs from the CLI drive the simulated robot only (sim://...); got {robot!r}",
-                                 param_hint="'--robot'")
-    if recording:
+    lab = pop_lab_options(method)
+    hardware = lab_fields(robot, lab, seed=seed, position_error=mm(position_error_mm))
+    tumor = tumor or ("disk" if robot.startswith("sim:") else "unknown")
+    if tumor == "unknown":
+        tissue: dict[str, Any] = {"kind": "unknown", "noise": noise}
+    elif recording:
         with _open(db, create=False, readonly=True) as store:  # the recording must exist before anything is written
             store.info(recording)
-        tissue: dict[str, Any] = {"kind": "recording", "session": recording, "noise": noise}
+        tissue = {"kind": "recording", "session": recording, "noise": noise}
     else:
         tissue = {"kind": "sigmoid", "shape": tumor, "noise": noise}
         if area_cm2 is not None:
@@ -163,9 +187,13 @@ def run_cmd(
         from palpate.runs.outputs import check_session_id
 
         check_session_id(session_id)
+    from palpate.robot.safety import SafetyLimits
+
     spec = run_spec(config, seed=seed, protocol=protocol, width=mm(width_mm), height=mm(height_mm), nx=grid, ny=grid,
-                    tissue=tissue, robot={"url": robot, "position_error": mm(position_error_mm), "seed": seed},
-                    probe={"seed": seed}, depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
+                    tissue=tissue, robot=hardware["robot"], probe=hardware["probe"], phantom=hardware["phantom"],
+                    limits=SafetyLimits.thesis(max_force=hardware["max_force"]),
+                    depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
+    confirm_motion(spec, yes=lab.get("yes", False))
     with _open(db) as store:
         sid = start_run(store, spec, session_id=session_id)
         click.echo(f"session {sid}")
@@ -180,7 +208,8 @@ def run_cmd(
             view = LiveServer(db, sid, stop=operator.request, port=live_port).start()
             click.echo(f"live view: {view.url}", err=True)
         try:
-            execute(store, sid, on_commit=_ack_printer(ack), stop_request=AnyStop(operator, FileStopRequest(db, sid)))
+            with _progress(sid, ack) as on_commit:
+                execute(store, sid, on_commit=on_commit, stop_request=AnyStop(operator, FileStopRequest(db, sid)))
         finally:
             if view is not None:
                 view.close()
@@ -192,12 +221,19 @@ def run_cmd(
 @click.argument("session_id")
 @click.option("--allow-code-change", is_flag=True, help="Resume although the code changed (recorded).")
 @click.option("--ack", is_flag=True, hidden=True, help="Print 'ack SEQ' after each commit.")
-def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool) -> None:
-    """Resume an interrupted session from its last committed measurement."""
-    from palpate.runs.runner import execute
+@click.option("--yes", is_flag=True, help="Do not ask before moving a real arm.")
+def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool, yes: bool) -> None:
+    """Resume an interrupted session from its last committed measurement (re-homing and
+    re-registering first; on a real arm, after the same confirmation as run)."""
+    from palpate.runs.runner import RunSpec, execute
 
-    with _open(db, create=False) as store:
-        execute(store, session_id, on_commit=_ack_printer(ack), allow_code_change=allow_code_change)
+    with _open(db, create=False, readonly=True) as store:
+        info = store.info(session_id)
+    if info.status != "complete" and info.kind in ("adaptive", "raster"):
+        confirm_motion(RunSpec.from_dict(info.spec), yes=yes)
+    with _open(db, create=False) as store, _progress(session_id, ack) as on_commit:
+        execute(store, session_id, on_commit=on_commit, allow_code_change=allow_code_change)
+    with _open(db, create=False, readonly=True) as store:
         _summary(store, session_id)
 
 
@@ -296,15 +332,34 @@ def import_cmd(db: Path, source: str, no_detrend: bool) -> None:
 @session_group.command("show")
 @_db_option
 @click.argument("session_id")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help="PNG to draw (default: SESSION_ID.png).")
-def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
-    """Summarise a session and draw its stiffness map and boundary (PNG)."""
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="File to write (default: SESSION_ID.png, .geojson, .wkt.csv, .npz or .nc).")
+@click.option("--format", "fmt", type=click.Choice(["png", "geojson", "wkt", "npz", "netcdf"]), default="png", show_default=True,
+              help="png: the figure; geojson, wkt (a CSV of name and WKT): the boundary and the confident sets; "
+                   "npz, netcdf: the mean and sigma maps.")
+@click.option("--frame", type=click.Choice(["tissue", "robot"]), default="tissue", show_default=True,
+              help="Coordinates of the shapes, mm: on the tissue plane (u, v) or in the robot frame (x, y, z).")
+def show_cmd(db: Path, session_id: str, output: Path | None, fmt: str, frame: str) -> None:
+    """Summarise a session and draw its stiffness map and boundary (PNG), or export its
+    boundary, confident sets and maps (--format)."""
     import numpy as np
 
     from palpate.runs.maps import delaunay_map, map_region, plot_samples_map
     from palpate.runs.outputs import atomic_output
     from palpate.runs.runner import RunSpec, build_tissue, replay
 
+    if fmt != "png":
+        from palpate.runs.interchange import session_outputs, write_output
+
+        suffix = {"geojson": ".geojson", "wkt": ".wkt.csv", "npz": ".npz", "netcdf": ".nc"}[fmt]
+        target = _output(output, session_id, suffix, db)
+        if fmt in ("npz", "netcdf") and frame != "tissue":
+            raise click.BadParameter("the maps are on the tissue grid; --frame robot is for geojson and wkt", param_hint="'--frame'")
+        with _open(db, create=False, readonly=True) as store:
+            outputs = session_outputs(store, session_id)
+        write_output(outputs, fmt, target, frame=frame)  # type: ignore[arg-type]
+        click.echo(f"wrote {target} ({fmt}{'' if fmt in ('npz', 'netcdf') else ', ' + frame + ' frame, mm'})")
+        return
     out = _output(output, session_id, ".png", db)
     with _open(db, create=False, readonly=True) as store:
         info = store.info(session_id)
