@@ -166,8 +166,9 @@ def run_cmd(
     if tumor == "unknown":
         tissue: dict[str, Any] = {"kind": "unknown", "noise": noise}
     elif recording:
-        with _open(db, create=False, readonly=True) as store:  # the recording must exist before anything is written
-            store.info(recording)
+        if robot.startswith("sim:"):  # the recording must exist before anything is written
+            with _open(db, create=False, readonly=True) as store:
+                store.info(recording)
         tissue = {"kind": "recording", "session": recording, "noise": noise}
     else:
         tissue = {"kind": "sigmoid", "shape": tumor, "noise": noise}
