@@ -117,6 +117,16 @@ def lab_fields(robot: str, lab: dict[str, Any], *, seed: int, position_error: fl
     return {"robot": robot_spec, "probe": probe_spec, "phantom": pose, "max_force": f_max}
 
 
+def require_confirmable(spec: Any, *, yes: bool) -> None:
+    """Refuse at once (``UsageFailure``) a real arm that :func:`confirm_motion` could not
+    ask about: no ``--yes`` and no terminal."""
+    from palpate.cli.main import UsageFailure
+
+    if not spec.robot.simulated and not yes and not sys.stdin.isatty():
+        raise UsageFailure(f"{spec.robot.url} is a real arm and there is no terminal to confirm on; pass --yes to run "
+                           "without asking")
+
+
 def confirm_motion(spec: Any, *, yes: bool) -> None:
     """Print what ``spec`` will do (stderr) and, on a real arm, ask before it moves unless
     ``yes``; without a terminal to ask on, refuse (``UsageFailure``, one line)."""
@@ -127,8 +137,6 @@ def confirm_motion(spec: Any, *, yes: bool) -> None:
         click.echo(line, err=True)
     if spec.robot.simulated or yes:
         return
-    if not sys.stdin.isatty():
-        raise UsageFailure(f"{spec.robot.url} is a real arm and there is no terminal to confirm on; pass --yes to run "
-                           "without asking")
+    require_confirmable(spec, yes=yes)
     if not click.confirm(f"Move {spec.robot.url} as above?", default=False, err=True):
         raise UsageFailure("not confirmed; nothing moved")

@@ -16,7 +16,13 @@ from typing import Any
 
 import click
 
-from palpate.cli.lab import confirm_motion, lab_fields, lab_options, pop_lab_options
+from palpate.cli.lab import (
+    confirm_motion,
+    lab_fields,
+    lab_options,
+    pop_lab_options,
+    require_confirmable,
+)
 from palpate.cli.main import PalpateGroup
 from palpate.cli.options import (
     Quantity,
@@ -158,7 +164,7 @@ def run_cmd(
     defaults (16 initial points on a grid, 20 batches of 10, alpha 0.7, 5 % noise).
     """
     from palpate.runs.protocol import physical_session_config
-    from palpate.runs.runner import execute, start_run
+    from palpate.runs.runner import check_run, execute, start_run
 
     lab = pop_lab_options(method)
     hardware = lab_fields(robot, lab, seed=seed, position_error=mm(position_error_mm))
@@ -194,8 +200,10 @@ def run_cmd(
                     tissue=tissue, robot=hardware["robot"], probe=hardware["probe"], phantom=hardware["phantom"],
                     limits=SafetyLimits.thesis(max_force=hardware["max_force"]),
                     depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
-    confirm_motion(spec, yes=lab.get("yes", False))
+    require_confirmable(spec, yes=lab.get("yes", False))
     with _open(db) as store:
+        check_run(store, spec)  # every refusal comes before the plan is printed
+        confirm_motion(spec, yes=lab.get("yes", False))
         sid = start_run(store, spec, session_id=session_id)
         click.echo(f"session {sid}")
         from palpate.live.control import AnyStop, FileStopRequest, StopRequest, clear_stop_file

@@ -49,6 +49,7 @@ __all__ = [
     "RunOutcome",
     "physical_protocol",
     "start_run",
+    "check_run",
     "execute",
     "drive",
     "physical_session_config",
@@ -151,9 +152,15 @@ def start_run(store: SessionStore, spec: RunSpec, *, session_id: str | None = No
     """Create a stored session for ``spec``; what :func:`execute` refuses before the
     robot connects (the tissue, the robot URL; the session id, by the store) is checked
     first, so a run refused for its options leaves no session in the log."""
+    check_run(store, spec)
+    return store.create_session(spec.protocol, spec.to_dict(), session_id=session_id)
+
+
+def check_run(store: SessionStore, spec: RunSpec) -> None:
+    """What :func:`start_run` checks before it stores anything: the robot URL and the
+    tissue (a recording must be in ``store``)."""
     _check_robot(spec)
     build_tissue(spec.tissue, spec.workspace(), store)
-    return store.create_session(spec.protocol, spec.to_dict(), session_id=session_id)
 
 
 def _check_robot(spec: RunSpec) -> None:
