@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from palpate.errors import ConfigError
 
-__all__ = ["Kernel", "SquaredExponential", "Matern", "make_kernel", "KERNELS"]
+__all__ = ["Kernel", "SquaredExponential", "Matern", "make_kernel", "KERNELS", "lattice_axes", "on_lattice"]
 
 F64 = NDArray[np.float64]
 
@@ -126,3 +126,59 @@ def make_kernel(name: str, lengthscale: float | tuple[float, float]) -> Kernel:
     if name in nus:
         return Matern(lengthscale, nus[name])
     raise ConfigError(f"unknown kernel {name!r}; expected one of {', '.join(KERNELS)}")
+
+
+def lattice_axes(points: F64) -> tuple[F64, F64] | None:
+    """``(xs, ys)`` when ``points`` (N, 2) are exactly the lattice ``xs x ys`` in row-major
+    order in y (index = iy * nx + ix, as :attr:`palpate.geometry.Workspace.grid`), else None."""
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 4:
+        return None
+    xs = np.unique(points[:, 0])
+    ys = np.unique(points[:, 1])
+    if len(xs) * len(ys) != len(points):
+        return None
+    gx, gy = np.meshgrid(xs, ys)
+    if not (np.array_equal(gx.ravel(), points[:, 0]) and np.array_equal(gy.ravel(), points[:, 1])):
+        return None
+    return xs, ys
+
+
+def on_lattice(kernel: Kernel, A: F64, xs: F64, ys: F64) -> F64:
+    """``kernel(A, lattice)`` (m, ny * nx) for the lattice of :func:`lattice_axes`.
+
+    The squared distances are outer sums of per-axis terms (no (m, N) differences per
+    coordinate), and the arithmetic runs in place, in the same order as the kernel's own
+    ``__call__``: the values are bitwise those of ``kernel(A, grid)``.
+    """
+    lx, ly = kernel.lengthscale
+    dx = A[:, 0:1] / lx - xs / lx
+    dy = A[:, 1:2] / ly - ys / ly
+    m, nx, ny = len(A), len(xs), len(ys)
+    if not isinstance(kernel, SquaredExponential | Matern):
+        return kernel(A, np.column_stack([np.tile(xs, ny), np.repeat(ys, nx)]))
+    dx *= dx
+    dy *= dy
+    r = np.empty((m, ny, nx))
+    np.add(dx[:, None, :], dy[:, :, None], out=r)
+    if isinstance(kernel, SquaredExponential):
+        r *= -0.5
+        return np.exp(r, out=r).reshape(m, ny * nx)
+    np.sqrt(r, out=r)
+    if kernel.nu == 0.5:
+        np.negative(r, out=r)
+        return np.exp(r, out=r).reshape(m, ny * nx)
+    if kernel.nu == 1.5:
+        r *= math.sqrt(3.0)
+        e = np.exp(-r)
+        r += 1.0
+        r *= e
+        return r.reshape(m, ny * nx)
+    r *= math.sqrt(5.0)
+    e = np.exp(-r)
+    t = r * r
+    t /= 3.0
+    r += 1.0
+    r += t
+    r *= e
+    out = r
+    return out.reshape(m, ny * nx)

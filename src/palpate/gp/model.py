@@ -40,7 +40,7 @@ from scipy.linalg import cho_solve, solve_triangular
 
 from palpate.errors import ConfigError, DataError, GeometryError, NumericalFailure
 from palpate.geometry import as_points
-from palpate.gp.kernels import KERNELS, Kernel, make_kernel
+from palpate.gp.kernels import KERNELS, Kernel, lattice_axes, make_kernel, on_lattice
 
 __all__ = ["GPHyperparameters", "GaussianProcess", "Fantasy", "MeanBasis"]
 
@@ -106,6 +106,10 @@ def _basis(points: F64, kind: MeanBasis, origin: F64, span: F64) -> F64:
         return np.ones((m, 1))
     u = (points - origin) / span
     return np.column_stack([np.ones(m), u[:, 0], u[:, 1]])
+
+
+#: The arrays that make up a factorisation (what set_hyperparameters keeps per hyper).
+_STATE = ("_X", "_y", "_L", "_a", "_B", "_V", "_Va", "_VB", "_s0")
 
 
 @dataclass
@@ -224,6 +228,11 @@ class GaussianProcess:
         self.memory_budget = int(memory_budget)
         self.kernel = self.hyper.make_kernel()
         self.grid: F64 | None = None if grid is None else as_points(grid, name="grid")
+        # A lattice grid (a Workspace's) has its kernel rows built from per-axis terms.
+        self._lattice = None if self.grid is None else lattice_axes(self.grid)
+        # Factorisations under other hyperparameters, kept by set_hyperparameters so that
+        # switching back extends them with the new data instead of refactoring everything.
+        self._stash: dict[GPHyperparameters, dict[str, object]] = {}
         if bounds is None:
             ref = self.grid if self.grid is not None else np.array([[0.0, 0.0], [1.0, 1.0]])
             lo, hi = ref.min(axis=0), ref.max(axis=0)
@@ -237,6 +246,10 @@ class GaussianProcess:
     # --- state -------------------------------------------------------------------
     def _reset(self) -> None:
         cap = 64
+        if self.grid is not None:
+            # np.empty does not touch its pages: a roomy first capacity costs no memory
+            # until rows are written, and saves copying the grid rows when they grow.
+            cap = max(cap, min(256, self.memory_budget // (8 * max(self.n_grid, 1))))
         self.n = 0
         self._X = np.empty((cap, 2))
         self._y = np.empty(cap)
@@ -367,7 +380,8 @@ class GaussianProcess:
         d = math.sqrt(d2)
         v = None
         if with_grid and self.grid is not None:
-            kg = self.kernel(x[None, :], self.grid if grid_pts is None else grid_pts)[0]
+            kg = self._grid_kernel(x[None, :]) if grid_pts is None else self.kernel(x[None, :], grid_pts)
+            kg = kg[0]
             if n:
                 assert self._V is not None
                 kg -= lrow[:n] @ (self._V[:n] if Vbase is None else Vbase)
@@ -457,14 +471,30 @@ class GaussianProcess:
         self._B[sl] = solve_triangular(L22, H - L12.T @ self._B[:n], lower=True, check_finite=False)
         if self._V is not None:
             assert self.grid is not None
-            for c0 in range(0, self.n_grid, self._grid_chunk(m)):
-                c1 = min(self.n_grid, c0 + self._grid_chunk(m))
-                Kg = self.kernel(Xn, self.grid[c0:c1])
+            step = self._grid_chunk(m)
+            if self._lattice is not None:
+                nx = len(self._lattice[0])
+                step = max(nx, step - step % nx)
+            for c0 in range(0, self.n_grid, step):
+                c1 = min(self.n_grid, c0 + step)
+                Kg = self._grid_kernel(Xn, c0, c1)
                 if n:
                     Kg -= L12.T @ self._V[:n, c0:c1]
                 self._V[sl, c0:c1] = solve_triangular(L22, Kg, lower=True, check_finite=False)
             self._grid_absorb(n, n + m)
         self.n = n + m
+
+    def _grid_kernel(self, A: F64, c0: int = 0, c1: int | None = None) -> F64:
+        """``kernel(A, grid[c0:c1])`` (m, c1 - c0); on a lattice grid from per-axis terms
+        (bitwise the same values) when the range covers whole rows of the lattice."""
+        assert self.grid is not None
+        c1 = self.n_grid if c1 is None else c1
+        if self._lattice is not None:
+            xs, ys = self._lattice
+            nx = len(xs)
+            if c0 % nx == 0 and c1 % nx == 0:
+                return on_lattice(self.kernel, A, xs, ys[c0 // nx : c1 // nx])
+        return self.kernel(A, self.grid[c0:c1])
 
     def _grid_chunk(self, rows: int) -> int:
         return max(256, int(min(self.memory_budget, 64 * 2**20) // (8 * max(rows, 1))))
@@ -485,14 +515,41 @@ class GaussianProcess:
         ya = np.asarray(y, dtype=np.float64).reshape(-1)
         if len(ya) != len(Xa) or not np.all(np.isfinite(ya)):
             raise DataError(f"fit needs finite y of the same length as X; got {len(Xa)} points and y of shape {ya.shape}")
+        self._stash.clear()
         self._reset()
         return self.add(Xa, ya)
 
     def set_hyperparameters(self, hyper: GPHyperparameters) -> GaussianProcess:
-        """Change hyperparameters and refactor the existing data; returns self."""
-        X, y = self._X[: self.n].copy(), self._y[: self.n].copy()
+        """Change hyperparameters and refactor the existing data; returns self.
+
+        The factorisation under the old hyperparameters is kept (one other set at a time,
+        and only while both fit ``memory_budget``): switching back to them extends it with
+        the data told since, O(m n N) for m new points, instead of refactoring all n
+        (the same posterior up to rounding; a kernel choice that alternates between two
+        candidates after every batch then costs one batch update per switch).
+        """
+        n = self.n
+        X, y = self._X[:n].copy(), self._y[:n].copy()
+        old = self.hyper
+        keep = {k: getattr(self, k) for k in _STATE}
+        keep["n"] = n
         self.hyper = hyper
         self.kernel = hyper.make_kernel()
+        back = self._stash.pop(hyper, None)
+        self._stash.clear()
+        if self.grid is None or 2 * len(keep["_y"]) * self.n_grid * 8 <= self.memory_budget:  # type: ignore[arg-type]
+            self._stash[old] = keep
+        if back is not None:
+            n0 = int(back["n"])  # type: ignore[call-overload]
+            Xb, yb = back["_X"], back["_y"]
+            if n0 <= n and np.array_equal(Xb[:n0], X[:n0]) and np.array_equal(yb[:n0], y[:n0]):  # type: ignore[index]
+                for k in _STATE:
+                    setattr(self, k, back[k])
+                self.n = n0
+                self.version += 1
+                if n0 < n:
+                    self.add(X[n0:], y[n0:])
+                return self
         self._reset()
         if len(X):
             self.add(X, y)
