@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import errno
 import importlib
-import json
 import sys
-import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -66,12 +64,22 @@ def user_errors() -> Iterator[None]:
         raise UsageFailure(one_line(str(exc))) from exc
     except UnicodeError as exc:
         raise UsageFailure(f"cannot decode the file as text: {one_line(str(exc))}") from exc
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise UsageFailure(f"cannot parse the file: {one_line(str(exc))}") from exc
     except OSError as exc:
         if exc.errno == errno.EPIPE:
             raise
         raise UsageFailure(one_line(_os_message(exc))) from exc
+    except ValueError as exc:
+        # json and tomllib are imported by the commands that read such files, not here.
+        if not _is_parse_error(exc):
+            raise
+        raise UsageFailure(f"cannot parse the file: {one_line(str(exc))}") from exc
+
+
+def _is_parse_error(exc: BaseException) -> bool:
+    """A ``json.JSONDecodeError`` or ``tomllib.TOMLDecodeError`` (without importing either)."""
+    json, tomllib = sys.modules.get("json"), sys.modules.get("tomllib")
+    return (json is not None and isinstance(exc, json.JSONDecodeError)) or (
+        tomllib is not None and isinstance(exc, tomllib.TOMLDecodeError))
 
 
 class _OneLineErrors:
@@ -107,10 +115,32 @@ class PalpateGroup(_OneLineErrors, click.Group):
     command_class = PalpateCommand
     group_class = type  # subgroups are PalpateGroups too
 
-    def __init__(self, *args: Any, lazy: dict[str, str] | None = None, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, lazy: dict[str, str] | None = None, summaries: dict[str, str] | None = None,
+                 **kwargs: Any) -> None:
         kwargs.setdefault("context_settings", dict(CONTEXT_SETTINGS))
         super().__init__(*args, **kwargs)
         self.lazy = dict(lazy or {})
+        self.summaries = dict(summaries or {})
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The command list; a lazy command not yet imported shows its entry of
+        ``summaries`` (its short help), so listing the commands imports none of them."""
+        names = [n for n in self.list_commands(ctx) if not (n in self.commands and self.commands[n].hidden)]
+        if not names:
+            return
+        limit = formatter.width - 6 - max(len(n) for n in names)
+        rows = []
+        for name in names:
+            if name in self.commands or name not in self.summaries:
+                cmd = self.get_command(ctx, name)
+                if cmd is None or cmd.hidden:
+                    continue
+                rows.append((name, cmd.get_short_help_str(limit)))
+            else:
+                rows.append((name, click.utils.make_default_short_help(self.summaries[name], limit)))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted({*super().list_commands(ctx), *self.lazy})
@@ -138,7 +168,24 @@ COMMANDS: dict[str, str] = {
 }
 
 
-@click.group(cls=PalpateGroup, lazy=COMMANDS, epilog=EPILOG)
+#: The short help of each command in :data:`COMMANDS` (the first sentence of its
+#: docstring), shown by ``palpate --help`` without importing the command's module.
+SUMMARIES: dict[str, str] = {
+    "demo": "One simulated session on the thesis's horseshoe (1 % noise), ILS-UCB by default.",
+    "simulate": "One simulated palpation session of a named or drawn tumor, reported after every batch.",
+    "table31": "Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers.",
+    "table32": "Thesis Table 3.2 (physical protocol) on the simulated dVRK: raster vs ILS-UCB.",
+    "convergence": "Reproduce Figure 3.3: error against iteration for the three algorithms.",
+    "compare": "Run several methods on the same seeds and print paired per-seed differences.",
+    "sweep": "Run the trials of CONFIG (JSON or TOML: a list of trials, or base + grid + repeats).",
+    "session": "Palpation sessions stored in a crash-safe log: run, resume, list, export, show, import.",
+    "probe": "The PALP probe: characterize recordings, stream live, calibrate.",
+    "bench": "Benchmarks (wall-clock times: run them on a quiet machine).",
+    "examples": "Example recordings shipped with palpate (use them as example:NAME).",
+}
+
+
+@click.group(cls=PalpateGroup, lazy=COMMANDS, summaries=SUMMARIES, epilog=EPILOG)
 @click.version_option(package_name="palpate", help="Show the version and exit.")
 def main() -> None:
     """palpate: autonomous robotic palpation and tumor-boundary localization.

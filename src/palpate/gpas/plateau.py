@@ -156,12 +156,27 @@ def fit_plateaus(
     def resid(t: F64) -> F64:
         return (t[0] + (t[1] - t[0]) * expit(math.exp(t[2]) * (d - t[3])) - y) / spread
 
+    def jac(t: F64) -> F64:
+        # d resid / d (low, high, log k, d0), (n, 4), analytic: one sigmoid per call
+        # instead of the five of a finite-difference Jacobian.
+        k = math.exp(t[2])
+        u = d - t[3]
+        s = expit(k * u)
+        g = (t[1] - t[0]) * s * (1.0 - s)
+        J = np.empty((n, 4))
+        J[:, 0] = 1.0 - s
+        J[:, 1] = s
+        J[:, 2] = g * k * u
+        J[:, 3] = -g * k
+        J /= spread
+        return J
+
     try:
-        first = least_squares(resid, x0, bounds=(lb, ub), x_scale=xs)
+        first = least_squares(resid, x0, jac=jac, bounds=(lb, ub), x_scale=xs)
         r = resid(first.x)
         mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
         f_scale = max(1.5 * mad, 1e-6)
-        res = least_squares(resid, first.x, bounds=(lb, ub), loss=loss, f_scale=f_scale,
+        res = least_squares(resid, first.x, jac=jac, bounds=(lb, ub), loss=loss, f_scale=f_scale,
                             x_scale=xs)
     except (ValueError, FloatingPointError) as exc:  # pragma: no cover - scipy guards most cases
         raise DegenerateFit(f"plateau fit failed: {exc}") from exc
