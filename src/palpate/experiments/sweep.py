@@ -14,7 +14,7 @@ from typing import Any
 from palpate.errors import ConfigError
 from palpate.experiments.trial import TrialResult, TrialSpec, run_trial
 
-__all__ = ["run_trials", "run_one_single_threaded"]
+__all__ = ["run_trials", "run_one_single_threaded", "schedule", "expected_cost"]
 
 
 def run_one_single_threaded(spec: TrialSpec) -> TrialResult:
@@ -50,6 +50,53 @@ def run_trials(
     return [r for r in results if r is not None]
 
 
+def expected_cost(spec: TrialSpec) -> float:
+    """A trial's relative running time, for scheduling (1.0: a Table 3.1 trial).
+
+    The grid updates dominate and grow with the square of the measurements a trial
+    makes; a plateau level (sigmoid fits), a kernel choice (a second factorisation) and
+    a trend model each add a measured share on top.
+    """
+    cfg = spec.config
+    n = cfg.n_initial + cfg.iterations * cfg.batch_size
+    if cfg.stop.budget is not None:
+        n = min(n, cfg.stop.budget)
+    cost = (n / 105.0) ** 2
+    if cfg.level.rule == "plateau":
+        cost *= 1.3
+    if cfg.model.kernel_select:
+        cost *= 1.2
+    if cfg.model.trend:
+        cost *= 1.1
+    return cost
+
+
+def schedule(specs: Sequence[TrialSpec], workers: int, *, max_chunk: float = 8.0) -> list[list[int]]:
+    """Chunks of indices into ``specs`` for ``workers`` processes: longest trials first,
+    chunks shrinking as the work left shrinks (guided scheduling: each chunk holds about
+    1/(4 workers) of the remaining expected time, at most ``max_chunk`` trials' worth,
+    the last ones a single trial), so that no worker idles while another finishes a
+    long tail, and results still stream back every few trials."""
+    order = sorted(range(len(specs)), key=lambda i: -expected_cost(specs[i]))
+    costs = [expected_cost(specs[i]) for i in order]
+    left = sum(costs)
+    chunks: list[list[int]] = []
+    j = 0
+    w = max(1, workers)
+    while j < len(order):
+        target = min(left / (4 * w), max_chunk)
+        chunk = [order[j]]
+        acc = costs[j]
+        j += 1
+        while j < len(order) and acc + costs[j] <= target:
+            chunk.append(order[j])
+            acc += costs[j]
+            j += 1
+        left -= acc
+        chunks.append(chunk)
+    return chunks
+
+
 def _iterate(specs: Sequence[TrialSpec], jobs: int, backend: Any) -> Iterator[tuple[int, TrialResult]]:
     if jobs == 1 and backend is None:
         for i, s in enumerate(specs):
@@ -61,11 +108,27 @@ def _iterate(specs: Sequence[TrialSpec], jobs: int, backend: Any) -> Iterator[tu
         # joblib 1.6 turns Parallel(backend="dask")'s nesting_level into a Dask submit
         # keyword (TypeError in Batch.__call__); the backend set by the enclosing
         # parallel_config(backend="dask") is used as is when backend is left unset.
-        par = Parallel(n_jobs=jobs, return_as="generator_unordered")
+        par = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
+        workers = max(jobs, 2)
     else:
-        par = Parallel(n_jobs=jobs, backend=backend, return_as="generator_unordered", inner_max_num_threads=1 if backend in (None, "loky") else None)
-    yield from par(delayed(_indexed)(i, s) for i, s in enumerate(specs))
+        par = Parallel(n_jobs=jobs, backend=backend, return_as="generator_unordered", batch_size=1,
+                       inner_max_num_threads=1 if backend in (None, "loky") else None)
+        import os
+
+        workers = jobs if jobs >= 1 else (os.cpu_count() or 1)
+    chunks = schedule(specs, workers)
+    for done in par(delayed(_run_chunk)([(i, specs[i]) for i in c]) for c in chunks):
+        yield from done
 
 
-def _indexed(i: int, spec: TrialSpec) -> tuple[int, TrialResult]:
-    return i, run_one_single_threaded(spec)
+_BLAS_LIMIT: Any = None
+
+
+def _run_chunk(items: list[tuple[int, TrialSpec]]) -> list[tuple[int, TrialResult]]:
+    """Run a chunk of trials in a worker, BLAS limited to one thread once per process."""
+    global _BLAS_LIMIT
+    if _BLAS_LIMIT is None:
+        from threadpoolctl import threadpool_limits
+
+        _BLAS_LIMIT = threadpool_limits(1)
+    return [(i, run_trial(s)) for i, s in items]
