@@ -1,4 +1,4 @@
-"""``palpate bench scale | sweep``: benchmarks, each line a ratio against a baseline
+"""``palpate bench scale | sweep | speed``: benchmarks, each line a ratio against a baseline
 measured in the same run."""
 
 from __future__ import annotations
@@ -85,3 +85,40 @@ def sweep(trials: int, seed: int, as_json: bool, output: Path | None) -> None:
 
     _report(sweep_case(trials=trials, seed=seed), as_json=as_json, output=output)
 
+
+
+@bench.command()
+@click.option("--method", "methods", multiple=True, default=("evr", "ucb", "ils-ucb", "plateau", "plateau-ils-ucb"),
+              show_default=True, help="Methods whose one trial is timed (repeat).")
+@click.option("--repeats", default=5, show_default=True, type=click.IntRange(1), help="Runs per trial (median).")
+@click.option("--table-trials", default=5, show_default=True, type=click.IntRange(1),
+              help="Table 3.1 trials per cell for the whole-table lines (5: the default table, 240 trials).")
+@click.option("--no-table", is_flag=True, help="Skip the whole-table lines (1 and 2 workers).")
+@click.option("--no-baseline", is_flag=True, help="Skip the scikit-learn loop (it takes several seconds).")
+@seed_option("Seed of the timed trial (an integer >= 0).")
+@json_option("Print the lines as one JSON list instead of text.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help=_OUTPUT_HELP)
+def speed(methods: tuple[str, ...], repeats: int, table_trials: int, no_table: bool, no_baseline: bool, seed: int,
+          as_json: bool, output: Path | None) -> None:
+    """One trial of each method against the scikit-learn loop and its own floor; the whole Table 3.1 on 1 and 2 workers; `palpate --help` against `python -c pass`.
+
+    The floor is the trial's own grid work (bytes of cached grid rows, kernel entries,
+    counted while it runs) at the GEMV bandwidth and kernel cost measured in the same
+    run. One BLAS thread; run it on quiet cores.
+    """
+    from palpate.bench.speed import as_dicts, speed_cases
+    from palpate.gpas.methods import get_method
+
+    for m in methods:
+        get_method(m)  # an unknown method is a one-line error before anything runs
+    results = []
+    for r in speed_cases(methods=methods, seed=seed, repeats=repeats, table_trials=table_trials, table=not no_table,
+                         baseline=not no_baseline):
+        if not as_json:
+            click.echo(r.line())
+        results.append(r)
+    if as_json:
+        click.echo(json.dumps(as_dicts(results), indent=2))
+    if output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(json.dumps(as_dicts(results), indent=2))

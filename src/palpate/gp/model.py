@@ -163,7 +163,8 @@ class Fantasy:
             if self._V is not None and m:
                 grown[:m] = self._V[:m]
             self._V = grown
-        row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V, grid_pts=self._grid, Vbase=self._Vbase)
+        row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V, grid_pts=self._grid, Vbase=self._Vbase,
+                          grid_idx=self.subset)
         assert row.v is not None
         self._V[m] = row.v
         row.v = self._V[m]
@@ -196,8 +197,15 @@ class GaussianProcess:
         Floor on the noise-to-signal variance ratio added to the diagonal, so duplicate
         points never make the factor singular. The ratio used is ``jitter_used``.
     memory_budget:
-        Largest (grid x samples) float64 matrix allowed, bytes; adding a point beyond
-        it raises ``NumericalFailure`` before allocating (use a scalable model).
+        Largest (grid x samples) matrix of grid rows allowed, bytes; adding a point
+        beyond it raises ``NumericalFailure`` before allocating (use a scalable model).
+    rows_dtype:
+        Storage of the cached grid rows ``V``: ``"float64"`` (default, the reference) or
+        ``"float32"`` (half the memory and memory traffic). With float32 every product
+        with the stored rows is accumulated in float64 (the rows are widened block by
+        block, in cache), and the running mean and variance sums are taken from each
+        new row before it is rounded, so the error is the rounding of the stored rows
+        (relative 6e-8) propagated through later rows, not float32 arithmetic.
     """
 
     def __init__(
@@ -211,8 +219,12 @@ class GaussianProcess:
         memory_budget: int = DEFAULT_MEMORY_BUDGET,
         bounds: tuple[float, float, float, float] | None = None,
         baseline_quantile: float = 0.1,
+        rows_dtype: Literal["float64", "float32"] = "float64",
     ) -> None:
         self.hyper = hyper or GPHyperparameters()
+        if rows_dtype not in ("float64", "float32"):
+            raise ConfigError(f"rows_dtype must be 'float64' or 'float32'; got {rows_dtype!r}")
+        self.rows_dtype = np.dtype(rows_dtype)
         if mean not in ("zero", "constant", "baseline", "linear"):
             raise ConfigError(f"mean must be 'zero', 'constant', 'baseline' or 'linear'; got {mean!r}")
         if not (0.0 <= baseline_quantile <= 1.0):
@@ -230,6 +242,7 @@ class GaussianProcess:
         self.grid: F64 | None = None if grid is None else as_points(grid, name="grid")
         # A lattice grid (a Workspace's) has its kernel rows built from per-axis terms.
         self._lattice = None if self.grid is None else lattice_axes(self.grid)
+        self._offset_table: tuple[Kernel, F64] | None = None
         # Factorisations under other hyperparameters, kept by set_hyperparameters so that
         # switching back extends them with the new data instead of refactoring everything.
         self._stash: dict[GPHyperparameters, dict[str, object]] = {}
@@ -249,7 +262,7 @@ class GaussianProcess:
         if self.grid is not None:
             # np.empty does not touch its pages: a roomy first capacity costs no memory
             # until rows are written, and saves copying the grid rows when they grow.
-            cap = max(cap, min(256, self.memory_budget // (8 * max(self.n_grid, 1))))
+            cap = max(cap, min(256, self.memory_budget // (self.rows_dtype.itemsize * max(self.n_grid, 1))))
         self.n = 0
         self._X = np.empty((cap, 2))
         self._y = np.empty(cap)
@@ -258,7 +271,7 @@ class GaussianProcess:
         p = self.p
         self._B = np.empty((cap, p))
         N = self.n_grid
-        self._V = np.empty((cap, N)) if self.grid is not None else None
+        self._V = np.empty((cap, N), dtype=self.rows_dtype) if self.grid is not None else None
         self._Va = np.zeros(N)
         self._VB = np.zeros((N, p))
         self._s0 = np.ones(N)
@@ -316,10 +329,11 @@ class GaussianProcess:
     # --- adding data ---------------------------------------------------------------
     def _ensure_capacity(self, n_new: int) -> None:
         need = self.n + n_new
-        if self.grid is not None and need * self.n_grid * 8 > self.memory_budget:
+        size = self.rows_dtype.itemsize
+        if self.grid is not None and need * self.n_grid * size > self.memory_budget:
             raise NumericalFailure(
-                f"the exact GP would hold a {need} x {self.n_grid} float64 matrix "
-                f"({need * self.n_grid * 8 / 2**20:.0f} MiB), over its memory budget of "
+                f"the exact GP would hold a {need} x {self.n_grid} {self.rows_dtype.name} matrix "
+                f"({need * self.n_grid * size / 2**20:.0f} MiB), over its memory budget of "
                 f"{self.memory_budget / 2**20:.0f} MiB; use a scalable model or raise memory_budget"
             )
         cap = len(self._y)
@@ -327,7 +341,7 @@ class GaussianProcess:
             return
         new = max(need, 2 * cap)
         if self.grid is not None:
-            new = max(need, min(new, self.memory_budget // (8 * max(self.n_grid, 1))))
+            new = max(need, min(new, self.memory_budget // (size * max(self.n_grid, 1))))
         n = self.n
         X = np.empty((new, 2))
         X[:n] = self._X[:n]
@@ -341,7 +355,7 @@ class GaussianProcess:
         B[:n] = self._B[:n]
         self._X, self._y, self._L, self._a, self._B = X, y, L, a, B
         if self._V is not None:
-            V = np.empty((new, self.n_grid))
+            V = np.empty((new, self.n_grid), dtype=self.rows_dtype)
             V[:n] = self._V[:n]
             self._V = V
 
@@ -354,6 +368,7 @@ class GaussianProcess:
         pending_V: F64 | None = None,
         grid_pts: F64 | None = None,
         Vbase: F64 | None = None,
+        grid_idx: NDArray[np.intp] | None = None,
     ) -> _Rows:
         """Factor row for point x given the current data plus ``pending`` extra rows.
 
@@ -380,11 +395,13 @@ class GaussianProcess:
         d = math.sqrt(d2)
         v = None
         if with_grid and self.grid is not None:
-            kg = self._grid_kernel(x[None, :]) if grid_pts is None else self.kernel(x[None, :], grid_pts)
-            kg = kg[0]
+            if grid_pts is None:
+                kg = self._grid_kernel(x[None, :])[0]
+            else:
+                kg = self._subset_kernel(x, grid_pts, grid_idx)
             if n:
                 assert self._V is not None
-                kg -= lrow[:n] @ (self._V[:n] if Vbase is None else Vbase)
+                kg -= self._rows_product(lrow[:n]) if Vbase is None else lrow[:n] @ Vbase
             if m:
                 if pending_V is not None:
                     kg -= lrow[n:] @ pending_V[:m]
@@ -440,7 +457,7 @@ class GaussianProcess:
             self._B[n] = (h - r.lrow @ self._B[:n]) / r.d
             if self._V is not None and r.v is not None:
                 self._V[n] = r.v
-                self._grid_absorb(n, n + 1)
+                self._grid_absorb(n, r.v[None, :])
             self.n = n + 1
 
     def _add_block(self, Xn: F64, yn: F64) -> None:
@@ -479,35 +496,101 @@ class GaussianProcess:
                 c1 = min(self.n_grid, c0 + step)
                 Kg = self._grid_kernel(Xn, c0, c1)
                 if n:
-                    Kg -= L12.T @ self._V[:n, c0:c1]
-                self._V[sl, c0:c1] = solve_triangular(L22, Kg, lower=True, check_finite=False)
-            self._grid_absorb(n, n + m)
+                    Kg -= self._rows_product(L12.T, c0, c1)
+                Vn = solve_triangular(L22, Kg, lower=True, check_finite=False)
+                self._V[sl, c0:c1] = Vn
+                self._grid_absorb(n, Vn, c0, c1)
         self.n = n + m
 
     def _grid_kernel(self, A: F64, c0: int = 0, c1: int | None = None) -> F64:
-        """``kernel(A, grid[c0:c1])`` (m, c1 - c0); on a lattice grid from per-axis terms
-        (bitwise the same values) when the range covers whole rows of the lattice."""
+        """``kernel(A, grid[c0:c1])`` (m, c1 - c0).
+
+        On a lattice grid: rows of points that are themselves lattice points are gathered
+        from the kernel's table of lattice offsets (:meth:`_offsets`), the others are built
+        from per-axis terms (bitwise the values of ``kernel``) when the range covers whole
+        rows of the lattice.
+        """
         assert self.grid is not None
         c1 = self.n_grid if c1 is None else c1
         if self._lattice is not None:
             xs, ys = self._lattice
             nx = len(xs)
             if c0 % nx == 0 and c1 % nx == 0:
+                cells = self._lattice_cells(A)
+                if cells is not None:
+                    T = self._offsets()
+                    out = np.empty((len(A), c1 - c0))
+                    iy = np.arange(c0 // nx, c1 // nx)
+                    ix = np.arange(nx)
+                    for j, (cx, cy) in enumerate(cells):
+                        out[j] = T.take(np.abs(iy - cy), axis=0).take(np.abs(ix - cx), axis=1).ravel()
+                    return out
                 return on_lattice(self.kernel, A, xs, ys[c0 // nx : c1 // nx])
         return self.kernel(A, self.grid[c0:c1])
+
+    def _subset_kernel(self, x: F64, pts: F64, idx: NDArray[np.intp] | None) -> F64:
+        """``kernel(x, pts)[0]`` (M,) for grid points ``pts = grid[idx]`` (gathered from the
+        offset table when ``x`` is a lattice point)."""
+        if idx is not None and self._lattice is not None:
+            cells = self._lattice_cells(x[None, :])
+            if cells is not None:
+                nx = len(self._lattice[0])
+                cx, cy = cells[0]
+                return np.asarray(self._offsets()[np.abs(idx // nx - cy), np.abs(idx % nx - cx)])
+        return np.asarray(self.kernel(x[None, :], pts)[0])
+
+    def _lattice_cells(self, A: F64) -> list[tuple[int, int]] | None:
+        """``(ix, iy)`` of each point of ``A`` (m, 2) that lies exactly on the lattice, or None
+        when one does not."""
+        assert self._lattice is not None
+        xs, ys = self._lattice
+        ix = np.clip(np.searchsorted(xs, A[:, 0]), 0, len(xs) - 1)
+        iy = np.clip(np.searchsorted(ys, A[:, 1]), 0, len(ys) - 1)
+        if not (np.array_equal(xs[ix], A[:, 0]) and np.array_equal(ys[iy], A[:, 1])):
+            return None
+        return list(zip(ix.tolist(), iy.tolist(), strict=True))
+
+    def _offsets(self) -> F64:
+        """The kernel between lattice points ``dy`` rows and ``dx`` columns apart, (ny, nx):
+        the kernel row of the lattice's first point, so that a lattice point's row is a
+        gather (on a uniform lattice the same values as ``kernel`` up to rounding: the
+        distances are taken from the first point instead of each point)."""
+        assert self._lattice is not None
+        if self._offset_table is None or self._offset_table[0] is not self.kernel:
+            xs, ys = self._lattice
+            T = on_lattice(self.kernel, np.array([[xs[0], ys[0]]]), xs, ys).reshape(len(ys), len(xs))
+            self._offset_table = (self.kernel, T)
+        return self._offset_table[1]
 
     def _grid_chunk(self, rows: int) -> int:
         return max(256, int(min(self.memory_budget, 64 * 2**20) // (8 * max(rows, 1))))
 
-    def _grid_absorb(self, i0: int, i1: int) -> None:
-        """Fold factor rows i0..i1 of V into the grid's running sums."""
+    def _rows_product(self, W: F64, c0: int = 0, c1: int | None = None) -> F64:
+        """``W @ V[:n, c0:c1]`` in float64, W (k, n) or (n,): float32 rows are widened a
+        block of columns at a time (in cache), so the products accumulate in float64."""
         assert self._V is not None
-        Vn = self._V[i0:i1]
-        self._Va += Vn.T @ self._a[i0:i1]
+        c1 = self.n_grid if c1 is None else c1
+        Vn = self._V[: self.n, c0:c1]
+        if self._V.dtype == np.float64:
+            return np.asarray(W @ Vn)
+        out = np.empty(W.shape[:-1] + (c1 - c0,))
+        step = 4096
+        for b0 in range(0, c1 - c0, step):
+            b1 = min(c1 - c0, b0 + step)
+            out[..., b0:b1] = W @ Vn[:, b0:b1].astype(np.float64)
+        return out
+
+    def _grid_absorb(self, i0: int, Vn: F64, c0: int = 0, c1: int | None = None) -> None:
+        """Fold new factor rows ``Vn`` (k, c1 - c0), rows i0.. of V in float64 (before any
+        rounding to the storage type), into the grid's running sums over columns c0..c1."""
+        c1 = self.n_grid if c1 is None else c1
+        i1 = i0 + len(Vn)
+        self._Va[c0:c1] += Vn.T @ self._a[i0:i1]
         if self.p:
-            self._VB += Vn.T @ self._B[i0:i1]
-        self._s0 -= np.einsum("ij,ij->j", Vn, Vn)
-        np.maximum(self._s0, 0.0, out=self._s0)
+            self._VB[c0:c1] += Vn.T @ self._B[i0:i1]
+        s0 = self._s0[c0:c1]
+        s0 -= np.einsum("ij,ij->j", Vn, Vn)
+        np.maximum(s0, 0.0, out=s0)
 
     def fit(self, X: ArrayLike, y: ArrayLike) -> GaussianProcess:
         """Forget all data, then condition on ``y`` (n,) at ``X`` (n, 2); returns self."""
@@ -606,7 +689,8 @@ class GaussianProcess:
         if n == 0:
             return np.empty((0, self.n_grid)), np.empty(0)
         assert self._V is not None
-        W = solve_triangular(self._L[:n, :n], self._V[:n], lower=True, trans="T", check_finite=False)
+        W = solve_triangular(self._L[:n, :n], np.asarray(self._V[:n], dtype=np.float64), lower=True, trans="T",
+                             check_finite=False)
         _, _, c = self._loo_parts()
         return np.asarray(W, dtype=np.float64), np.asarray(c, dtype=np.float64)
 
@@ -660,7 +744,7 @@ class GaussianProcess:
         C = self.kernel(G, G)
         if self.n:
             assert self._V is not None
-            Vg = self._V[: self.n, idx]
+            Vg = self._V[: self.n, idx].astype(np.float64)
             C -= Vg.T @ Vg
         return C * self.signal_variance
 
@@ -698,7 +782,7 @@ class GaussianProcess:
             self._s0[idx].copy(),
             subset=idx,
             _grid=self.grid[idx],
-            _Vbase=self._V[: self.n, idx],
+            _Vbase=self._V[: self.n, idx].astype(np.float64, copy=False),
         )
 
     # --- hyperparameters ---------------------------------------------------------------
