@@ -6,9 +6,12 @@ Every line is a ratio measured in the same run:
   40,000-point grid), median of ``repeats`` runs on one BLAS thread, against the
   scikit-learn loop (refit ``GaussianProcessRegressor`` and predict the grid after every
   pick, ILS-UCB) and against the *floor* of that trial: its own operation counts (bytes of
-  cached grid rows read and written, kernel entries evaluated, counted while it runs)
-  priced at rates measured here and now (a GEMV's memory bandwidth over grid rows that
-  do not fit in cache, and each kernel's time per entry on the lattice).
+  cached grid rows and kernel-table gathers read and written, kernel entries evaluated
+  where a row is not a gather, counted while it runs) priced at rates measured here and
+  now (a GEMV's memory bandwidth over grid rows that do not fit in cache, and each
+  kernel's time per entry on the lattice). Everything else a trial does (triangular
+  solves, acquisitions, contours, level fits, tours, Python) is what it costs above the
+  floor.
 * ``table31-W-workers``: the whole default Table 3.1 (240 trials) on W worker
   processes, workers started inside the timing, against 1 worker.
 * ``help``: ``palpate --help`` as a new process against ``python -c pass``.
@@ -87,9 +90,15 @@ def count_work() -> Iterator[Work]:
     work = Work()
     saved = {k: getattr(gp_cls, k) for k in ("_grid_kernel", "_rows_product", "_grid_absorb", "_new_row", "fantasy")}
 
+    def gathered(self: Any, A: Any) -> bool:
+        return self._lattice is not None and self._lattice_cells(A) is not None
+
     def grid_kernel(self: Any, A: Any, c0: int = 0, c1: int | None = None) -> Any:
         c1 = self.n_grid if c1 is None else c1
-        work.entries(self.kernel.name, len(A) * (c1 - c0))
+        if gathered(self, A):  # rows gathered from the table of lattice offsets: read and write
+            work.row_bytes += len(A) * (c1 - c0) * 16
+        else:
+            work.entries(self.kernel.name, len(A) * (c1 - c0))
         return saved["_grid_kernel"](self, A, c0, c1)
 
     def rows_product(self: Any, W: Any, c0: int = 0, c1: int | None = None) -> Any:
@@ -103,14 +112,17 @@ def count_work() -> Iterator[Work]:
         return saved["_grid_absorb"](self, i0, Vn, c0, c1)
 
     def new_row(self: Any, x: Any, pending: Any, *, with_grid: bool, pending_V: Any = None, grid_pts: Any = None,
-                Vbase: Any = None) -> Any:
+                Vbase: Any = None, grid_idx: Any = None) -> Any:
         if with_grid and grid_pts is not None:
-            work.entries(self.kernel.name, len(grid_pts))
+            if grid_idx is not None and gathered(self, x[None, :]):
+                work.row_bytes += len(grid_pts) * 16
+            else:
+                work.entries(self.kernel.name, len(grid_pts))
             work.row_bytes += (self.n + len(pending)) * len(grid_pts) * 8
         elif with_grid:
             work.row_bytes += len(pending) * self.n_grid * 8
         return saved["_new_row"](self, x, pending, with_grid=with_grid, pending_V=pending_V, grid_pts=grid_pts,
-                                 Vbase=Vbase)
+                                 Vbase=Vbase, grid_idx=grid_idx)
 
     def fantasy(self: Any, subset: Any = None) -> Any:
         if subset is not None:

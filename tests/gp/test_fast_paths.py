@@ -1,0 +1,143 @@
+"""The exact GP's fast paths against its reference paths and scikit-learn.
+
+Each fast path (kernel rows on a lattice, the table of lattice offsets, the kept
+factorisation of a kernel switch, float32 grid rows) is checked against the plain
+computation it replaces: bitwise where it claims to be, within a stated tolerance where
+it rounds differently.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from palpate.errors import ConfigError
+from palpate.geometry import Workspace
+from palpate.gp import GaussianProcess, GPHyperparameters
+from palpate.gp.kernels import KERNELS, lattice_axes, make_kernel, on_lattice
+
+sk_gp = pytest.importorskip("sklearn.gaussian_process")
+sk_k = pytest.importorskip("sklearn.gaussian_process.kernels")
+
+WS = Workspace(origin=(0.0, 0.0), width=0.03, height=0.02, nx=60, ny=40)
+
+
+def _data(n: int = 45, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(WS.grid), n, replace=False)
+    X = np.array(WS.grid[idx])
+    y = np.sin(X[:, 0] * 300) + np.cos(X[:, 1] * 200) + rng.normal(0, 0.05, n)
+    return X, y
+
+
+def test_lattice_axes_recognise_only_a_row_major_lattice() -> None:
+    axes = lattice_axes(np.asarray(WS.grid))
+    assert axes is not None and len(axes[0]) == WS.nx and len(axes[1]) == WS.ny
+    shuffled = np.asarray(WS.grid)[np.random.default_rng(0).permutation(len(WS.grid))]
+    assert lattice_axes(shuffled) is None
+    assert lattice_axes(np.random.default_rng(1).uniform(0, 1, (100, 2))) is None
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("lengthscale", [2.5e-3, (2e-3, 4e-3)])
+def test_lattice_rows_are_bitwise_the_kernel(kernel: str, lengthscale: float | tuple[float, float]) -> None:
+    k = make_kernel(kernel, lengthscale)
+    xs, ys = WS.axes
+    A = np.random.default_rng(2).uniform(0, 0.03, (7, 2))
+    assert np.array_equal(on_lattice(k, A, xs, ys), k(A, np.asarray(WS.grid)))
+    # a block of whole lattice rows
+    assert np.array_equal(on_lattice(k, A, xs, ys[5:17]), k(A, np.asarray(WS.grid)[5 * WS.nx : 17 * WS.nx]))
+
+
+@pytest.mark.parametrize("kernel", ["se", "matern32", "matern52"])
+def test_offset_table_rows_match_the_kernel_to_rounding(kernel: str) -> None:
+    gp = GaussianProcess(GPHyperparameters(kernel=kernel), grid=WS.grid, bounds=WS.bounds)
+    X, _ = _data(12)
+    off = X + 1e-5  # not lattice points: the per-axis path
+    g = np.asarray(WS.grid)
+    assert np.abs(gp._grid_kernel(X) - gp.kernel(X, g)).max() < 1e-14
+    assert np.array_equal(gp._grid_kernel(off), gp.kernel(off, g))
+    idx = np.random.default_rng(3).choice(len(g), 300, replace=False)
+    assert np.abs(gp._subset_kernel(X[0], g[idx], idx) - gp.kernel(X[:1], g[idx])[0]).max() < 1e-14
+
+
+@pytest.mark.parametrize("kernel", ["se", "matern32"])
+def test_lattice_gp_matches_scikit_learn_and_the_plain_grid(kernel: str) -> None:
+    X, y = _data()
+    hp = GPHyperparameters(lengthscale=3e-3, signal_std=0.8, noise_std=0.1, kernel=kernel)
+    gp = GaussianProcess(hp, grid=WS.grid, mean="zero", scale="absolute")
+    assert gp._lattice is not None
+    gp.add(X[:9], y[:9])
+    fant = gp.fantasy()
+    for p in X[9:19]:
+        fant.add(p)
+    gp.add(X[9:19], y[9:19], fantasy=fant)  # the fantasy's rows, reused
+    gp.add(X[19:], y[19:])
+    # the same grid, shuffled: no lattice, the plain kernel
+    perm = np.random.default_rng(4).permutation(len(WS.grid))
+    plain = GaussianProcess(hp, grid=np.asarray(WS.grid)[perm], mean="zero", scale="absolute").fit(X, y)
+    assert plain._lattice is None
+    assert np.abs(gp.grid_mean[perm] - plain.grid_mean).max() < 1e-11
+    assert np.abs(gp.grid_variance[perm] - plain.grid_variance).max() < 1e-11
+    s2 = 0.64
+    kern = (sk_k.ConstantKernel(s2, "fixed") * (sk_k.RBF(3e-3, "fixed") if kernel == "se"
+                                                  else sk_k.Matern(3e-3, "fixed", nu=1.5)))
+    ref = sk_gp.GaussianProcessRegressor(kern, alpha=0.01, optimizer=None).fit(X, y)
+    m, s = ref.predict(np.asarray(WS.grid), return_std=True)
+    assert np.allclose(gp.grid_mean, m, rtol=1e-6, atol=1e-9 * np.abs(m).max())
+    assert np.allclose(gp.grid_std, s, rtol=1e-6, atol=1e-9)
+
+
+def test_kernel_switch_back_extends_the_kept_factorisation() -> None:
+    X, y = _data(60)
+    h1 = GPHyperparameters(kernel="se", lengthscale=3.5e-3)
+    h2 = GPHyperparameters(kernel="matern52", lengthscale=3.5e-3)
+    gp = GaussianProcess(h1, grid=WS.grid, bounds=WS.bounds)
+    gp.add(X[:20], y[:20])
+    gp.set_hyperparameters(h2)
+    gp.add(X[20:40], y[20:40])
+    gp.set_hyperparameters(h1)  # back to se: extends the kept se factor by 20 points
+    assert h2 in gp._stash
+    gp.add(X[40:], y[40:])
+    v = gp.version
+    gp.set_hyperparameters(h2)
+    assert gp.version > v
+    for h in (h2, h1):
+        gp.set_hyperparameters(h)
+        ref = GaussianProcess(h, grid=WS.grid, bounds=WS.bounds).fit(X, y)
+        assert gp.n == 60
+        assert np.abs(gp.grid_mean - ref.grid_mean).max() < 1e-10
+        assert np.abs(gp.grid_variance - ref.grid_variance).max() < 1e-10
+        assert gp.log_marginal_likelihood() == pytest.approx(ref.log_marginal_likelihood(), rel=1e-12)
+
+
+def test_a_kept_factorisation_of_other_data_is_not_reused() -> None:
+    X, y = _data(30)
+    h1, h2 = GPHyperparameters(kernel="se"), GPHyperparameters(kernel="matern32")
+    gp = GaussianProcess(h1, grid=WS.grid, bounds=WS.bounds).fit(X[:10], y[:10])
+    gp.set_hyperparameters(h2)
+    gp.fit(X[10:], y[10:])  # forgets everything, the kept factor included
+    gp.set_hyperparameters(h1)
+    ref = GaussianProcess(h1, grid=WS.grid, bounds=WS.bounds).fit(X[10:], y[10:])
+    assert np.abs(gp.grid_mean - ref.grid_mean).max() < 1e-10
+
+
+def test_float32_rows_stay_within_their_rounding_of_the_float64_reference() -> None:
+    X, y = _data(80)
+    hp = GPHyperparameters(kernel="matern32")
+    a = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds)
+    b = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds, rows_dtype="float32")
+    for lo in range(0, 80, 10):
+        a.add(X[lo : lo + 10], y[lo : lo + 10])
+        b.add(X[lo : lo + 10], y[lo : lo + 10])
+    assert b._V is not None and b._V.dtype == np.float32
+    rng = float(np.ptp(y))
+    assert np.abs(a.grid_mean - b.grid_mean).max() < 1e-5 * rng
+    assert np.abs(a.grid_std - b.grid_std).max() < 1e-5 * rng
+    fa, fb = a.fantasy(), b.fantasy()
+    for p in np.asarray(WS.grid)[[5, 500, 1500]]:
+        fa.add(p)
+        fb.add(p)
+    assert np.abs(fa.variance - fb.variance).max() < 1e-5 * rng**2
+    with pytest.raises(ConfigError, match="rows_dtype"):
+        GaussianProcess(hp, grid=WS.grid, rows_dtype="float16")  # type: ignore[arg-type]
