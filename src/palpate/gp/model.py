@@ -243,6 +243,7 @@ class GaussianProcess:
         # A lattice grid (a Workspace's) has its kernel rows built from per-axis terms.
         self._lattice = None if self.grid is None else lattice_axes(self.grid)
         self._offset_table: tuple[Kernel, F64] | None = None
+        self._subset_cells: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]] | None = None
         # Factorisations under other hyperparameters, kept by set_hyperparameters so that
         # switching back extends them with the new data instead of refactoring everything.
         self._stash: dict[GPHyperparameters, dict[str, object]] = {}
@@ -530,14 +531,27 @@ class GaussianProcess:
 
     def _subset_kernel(self, x: F64, pts: F64, idx: NDArray[np.intp] | None) -> F64:
         """``kernel(x, pts)[0]`` (M,) for grid points ``pts = grid[idx]`` (gathered from the
-        offset table when ``x`` is a lattice point)."""
+        offset table when ``x`` is a lattice point; the subset's lattice cells are kept
+        while the same ``idx`` array comes back, as it does for every pick of a batch)."""
         if idx is not None and self._lattice is not None:
-            cells = self._lattice_cells(x[None, :])
-            if cells is not None:
-                nx = len(self._lattice[0])
-                cx, cy = cells[0]
-                return np.asarray(self._offsets()[np.abs(idx // nx - cy), np.abs(idx % nx - cx)])
+            cell = self._cell_of(x)
+            if cell is not None:
+                if self._subset_cells is None or self._subset_cells[0] is not idx:
+                    nx = len(self._lattice[0])
+                    self._subset_cells = (idx, idx // nx, idx % nx)
+                _, iy, ix = self._subset_cells
+                return np.asarray(self._offsets()[np.abs(iy - cell[1]), np.abs(ix - cell[0])])
         return np.asarray(self.kernel(x[None, :], pts)[0])
+
+    def _cell_of(self, x: F64) -> tuple[int, int] | None:
+        """``(ix, iy)`` when ``x`` (2,) is exactly a lattice point, else None."""
+        assert self._lattice is not None
+        xs, ys = self._lattice
+        ix = int(np.searchsorted(xs, x[0]))
+        iy = int(np.searchsorted(ys, x[1]))
+        if ix < len(xs) and iy < len(ys) and xs[ix] == x[0] and ys[iy] == x[1]:
+            return ix, iy
+        return None
 
     def _lattice_cells(self, A: F64) -> list[tuple[int, int]] | None:
         """``(ix, iy)`` of each point of ``A`` (m, 2) that lies exactly on the lattice, or None
