@@ -260,10 +260,6 @@ class GaussianProcess:
     # --- state -------------------------------------------------------------------
     def _reset(self) -> None:
         cap = 64
-        if self.grid is not None:
-            # np.empty does not touch its pages: a roomy first capacity costs no memory
-            # until rows are written, and saves copying the grid rows when they grow.
-            cap = max(cap, min(256, self.memory_budget // (self.rows_dtype.itemsize * max(self.n_grid, 1))))
         self.n = 0
         self._X = np.empty((cap, 2))
         self._y = np.empty(cap)
