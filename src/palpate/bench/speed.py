@@ -251,11 +251,17 @@ def trial_case(method: str, *, seed: int, repeats: int, baseline: float, rates: 
     spec = _spec(method, seed)
     with count_work() as work:
         r = run_trial(spec)
-    t = _median_time(lambda: run_trial(spec), repeats)
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        run_trial(spec)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    t = float(np.median(walls))
     fl = floor_seconds(work, rates)
     entries = sum(work.kernel_entries.values())
     return SpeedResult(f"trial-{method}", t, baseline, "sklearn loop", fl,
-                       f"{r.n_measurements} samples, error {r.error_percent:.3f} %; floor = "
+                       f"CPU {float(np.median(cpus)):.4f} s; {r.n_measurements} samples, error {r.error_percent:.3f} %; floor = "
                        f"{work.row_bytes / 1e6:.0f} MB of grid rows at {rates['bandwidth'] / 1e9:.1f} GB/s + "
                        f"{entries / 1e6:.2f} M kernel entries")
 
