@@ -376,8 +376,9 @@ class GaussianProcess:
         k = np.empty(n + m)
         if n:
             k[:n] = self.kernel(x[None, :], self._X[:n])[0]
-        for j, r in enumerate(pending):
-            k[n + j] = self.kernel(x[None, :], r.x[None, :])[0, 0]
+        if m:
+            # one call for the pending points (elementwise: the same values as one call each)
+            k[n:] = self.kernel(x[None, :], np.array([r.x for r in pending]))[0]
         lrow = np.empty(n + m)
         if n:
             lrow[:n] = solve_triangular(self._L[:n, :n], k[:n], lower=True, check_finite=False)
