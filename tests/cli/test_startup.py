@@ -2,7 +2,7 @@
 
 The assertion is on the imported modules, never on a time: the root help imports the
 root group alone (no command module, no json or tomllib), and a command's help imports
-its own module and the shared option sets, nothing numeric.
+its own module and light CLI helpers, nothing of the numeric layers.
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ except SystemExit:
 print(json.dumps(sorted(set(sys.modules) - before)))
 """
 
-#: Everything a command's help may import from palpate, besides its own module.
-_CLI_BASE = {"palpate", "palpate.errors", "palpate.cli", "palpate.cli.main", "palpate.cli.options"}
+#: Everything outside the CLI layer a command's help may import from palpate.
+_CORE = {"palpate", "palpate.errors", "palpate.limits"}
 
 
 def _imported(*args: str) -> list[str]:
@@ -46,7 +46,7 @@ def _imported(*args: str) -> list[str]:
 def test_root_help_imports_the_root_group_only() -> None:
     mods = _imported("--help")
     ours = sorted(m for m in mods if m == "palpate" or m.startswith("palpate."))
-    assert ours == ["palpate", "palpate.cli", "palpate.cli.main", "palpate.errors"]
+    assert ours == ["palpate", "palpate.cli", "palpate.cli.main", "palpate.errors", "palpate.limits"]
     assert not [m for m in mods if m.split(".")[0] in ("json", "tomllib", "numpy", "rich", "importlib_metadata")]
 
 
@@ -56,9 +56,11 @@ def test_command_help_imports_its_module_only(command: str) -> None:
     mods = _imported(command, "--help")
     ours = {m for m in mods if m == "palpate" or m.startswith("palpate.")}
     assert own in ours
-    # the table commands share the sweep options with `palpate sweep`
-    allowed = _CLI_BASE | {own} | ({"palpate.cli.sweep"} if own == "palpate.cli.tables" else set())
-    assert ours <= allowed, sorted(ours - allowed)
+    # its own module and light CLI helpers (the options, the progress display); nothing
+    # of the numeric layers (gp, gpas, experiments, runs, ...), which the commands import
+    # in their bodies
+    beyond = {m for m in ours if not m.startswith("palpate.cli")} - _CORE
+    assert not beyond, sorted(beyond)
     assert not [m for m in mods if m.split(".")[0] in ("numpy", "scipy", "matplotlib", "dask", "rich", "shapely")]
 
 

@@ -224,11 +224,41 @@ FIGURES: tuple[Figure, ...] = (
            ("L2", "G6")),
     Figure("durability", "io_silent_loss", "I/O-error injections with silent data loss", "count", ZERO, ("L3",),
            classes=("disk full", "I/O error")),
+    Figure("durability", "full_disk_acked_lost", "acknowledged measurements lost when a real file system fills "
+           "(tmpfs), reopened by a new process", "count", ZERO, ("L3", "L5"), classes=("store", "session run"),
+           reasons={"session run": "the `session run` variant is in the long run (-m long)"}),
+    Figure("durability", "full_disk_resumes_equal", "sessions stopped by a full file system and finished in a new process "
+           "equal to the uninterrupted run / tried", "count", ALL, ("L2", "L3"), classes=("store", "session run"),
+           reasons={"session run": "the `session run` variant is in the long run (-m long)"}),
+    # --- log integrity (L5) ----------------------------------------------------------------------
+    Figure("log_integrity", "tamper_detected", "flipped bits and edited rows that changed a stored measurement, "
+           "detected at open / tried", "count", ALL, ("L5",), classes=("bit flip", "edited row", "deleted row")),
+    Figure("log_integrity", "crafted_schema_refused", "crafted logs (trigger, view, extra table or index) refused "
+           "before any write / tried", "count", ALL, ("L5",)),
+    Figure("log_integrity", "readonly_opened", "read-only copies (read-only file system, without -wal/-shm) opened "
+           "read-only for list, show and export / tried", "count", ALL, ("L5",)),
+    Figure("log_integrity", "inputs_destroyed", "exports or figures that replaced, truncated or deleted the log, "
+           "a file of it or an older output", "count", ZERO, ("L5", "C3")),
+    Figure("log_integrity", "formula_cells_unescaped", "CSV text cells starting with = + - @ tab CR exported "
+           "unescaped", "count", ZERO, ("L5",)),
+    Figure("log_integrity", "killed_shown_running", "sessions killed with SIGKILL that `session list` shows as "
+           "running", "count", ZERO, ("L2",)),
     # --- configuration and CLI (C1, C2) ------------------------------------------------------------
     Figure("config_cli", "configs_rejected", "malformed configs rejected before connecting to hardware / tried",
            "count", ALL, ("C1", "C2"),
            classes=("syntax error", "unknown key", "missing key", "wrong type", "non-finite", "negative or zero",
                     "alpha", "gamma", "batch", "grid", "zero-area region", "over a ceiling")),
+    Figure("cli_fuzz", "cases", "command-line fuzz cases run (every command: numbers at and beyond each limit, "
+           "NaN/inf, hostile files, crafted logs)", "count", Target("report", aim=Target("at_least", 300)), ("C1", "C2"),
+           note="the default run takes a fixed sample of 30 cases; the long run (-m long) all of them"),
+    Figure("cli_fuzz", "tracebacks", "fuzz cases that ended in a traceback", "count", ZERO, ("C1",)),
+    Figure("cli_fuzz", "silent_acceptances", "fuzz cases that exited 0 (a bad input accepted)", "count", ZERO, ("C1", "C2")),
+    Figure("cli_fuzz", "not_one_line", "fuzz failures not ending as one line on stderr with exit status 2", "count",
+           ZERO, ("C1",)),
+    Figure("cli_fuzz", "files_changed", "fuzz cases that changed a file or a log (scratch files hashed before and after)",
+           "count", ZERO, ("C1", "L5")),
+    Figure("cli_fuzz", "peak_memory", "peak resident memory of a process running fuzz cases (limit: 1 GiB)", "max",
+           Target("within_limits"), ("C1",), unit="B", show="MiB"),
     # --- dashboard (D1) ---------------------------------------------------------------------------
     Figure("dashboard", "ingest_under_abuse", "samples lost while the live view is abused (reconnects, slow readers, "
            "malformed and huge requests)", "count", ZERO, ("D1",),

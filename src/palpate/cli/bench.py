@@ -10,7 +10,7 @@ from typing import Any
 import click
 
 from palpate.cli.main import PalpateGroup
-from palpate.cli.options import Quantity, json_option, seed_option
+from palpate.cli.options import NOISE, json_option, seed_option, within_trials
 
 __all__ = ["bench"]
 
@@ -41,8 +41,7 @@ def _report(results: list[Any], *, as_json: bool, output: Path | None, lines_pri
               show_default=True, help="Which cases to run (repeat).")
 @click.option("--tumor", default="horseshoe", show_default=True, type=click.Choice(["disk", "horseshoe"]),
               help="The physical phantom's tumor.")
-@click.option("--noise", default=0.01, show_default=True,
-              type=Quantity("(fraction of the stiffness range)", min=0, metavar="FRACTION"),
+@click.option("--noise", default=0.01, show_default=True, type=NOISE,
               help="Noise std of the raster, a fraction of the stiffness range.")
 @seed_option("Seed of the samples and the noise (an integer >= 0).")
 @click.option("--live-max", default=5000, show_default=True, type=click.IntRange(600),
@@ -58,32 +57,39 @@ def scale(cases: tuple[str, ...], tumor: str, noise: float, seed: int, live_max:
     The exact raster reference takes about a minute and 1.1 GiB.
     """
     from palpate.bench.cases import live_case, raster_case
+    from palpate.cli.progress import tracked
 
     results = []
-    if "raster" in cases:
-        r = raster_case(tumor, noise=noise, seed=seed)
-        if not as_json:
-            click.echo(r.line())
-        results.append(r)
-    if "live" in cases:
-        marks = tuple(sorted({m for m in (500, 1000, 2000, live_max) if m <= live_max}))
-        for r in live_case(marks, seed=seed):
+    with tracked("bench scale", len(set(cases)), quiet=as_json, unit="cases") as bar:
+        if "raster" in cases:
+            r = raster_case(tumor, noise=noise, seed=seed)
             if not as_json:
                 click.echo(r.line())
             results.append(r)
+            bar.advance()
+        if "live" in cases:
+            marks = tuple(sorted({m for m in (500, 1000, 2000, live_max) if m <= live_max}))
+            for r in live_case(marks, seed=seed):
+                if not as_json:
+                    click.echo(r.line())
+                results.append(r)
+            bar.advance()
     _report(results, as_json=as_json, output=output, lines_printed=True)
 
 
 @bench.command()
-@click.option("--trials", default=48, show_default=True, type=click.IntRange(2), help="Table 3.1 trials per measurement.")
+@click.option("--trials", default=48, show_default=True, type=click.IntRange(2), callback=within_trials, help="Table 3.1 trials per measurement.")
 @seed_option("Base seed of the trials (an integer >= 0).")
 @json_option("Print the lines as one JSON list instead of text.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help=_OUTPUT_HELP)
 def sweep(trials: int, seed: int, as_json: bool, output: Path | None) -> None:
     """Sweep throughput (trials/s) on 1 and 2 local worker processes; ratio against 1."""
     from palpate.bench.cases import sweep_case
+    from palpate.cli.progress import tracked
 
-    _report(sweep_case(trials=trials, seed=seed), as_json=as_json, output=output)
+    with tracked("bench sweep", None, quiet=as_json):
+        results = sweep_case(trials=trials, seed=seed)
+    _report(results, as_json=as_json, output=output)
 
 
 

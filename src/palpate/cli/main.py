@@ -22,6 +22,7 @@ from typing import Any
 import click
 
 from palpate.errors import PalpateError
+from palpate.limits import DEFAULT_MEMORY_BUDGET_MB, MEMORY_BUDGET_ENV
 
 __all__ = ["main", "PalpateGroup", "PalpateCommand", "UsageFailure", "user_errors", "EXIT_BAD_INPUT"]
 
@@ -64,22 +65,25 @@ def user_errors() -> Iterator[None]:
         raise UsageFailure(one_line(str(exc))) from exc
     except UnicodeError as exc:
         raise UsageFailure(f"cannot decode the file as text: {one_line(str(exc))}") from exc
+    except RecursionError as exc:
+        raise UsageFailure("cannot parse the input: it is nested too deeply") from exc
     except OSError as exc:
         if exc.errno == errno.EPIPE:
             raise
         raise UsageFailure(one_line(_os_message(exc))) from exc
-    except ValueError as exc:
-        # json and tomllib are imported by the commands that read such files, not here.
+    except Exception as exc:
+        # json, tomllib and csv are imported by the commands that read such files, not here.
         if not _is_parse_error(exc):
             raise
         raise UsageFailure(f"cannot parse the file: {one_line(str(exc))}") from exc
 
 
 def _is_parse_error(exc: BaseException) -> bool:
-    """A ``json.JSONDecodeError`` or ``tomllib.TOMLDecodeError`` (without importing either)."""
-    json, tomllib = sys.modules.get("json"), sys.modules.get("tomllib")
-    return (json is not None and isinstance(exc, json.JSONDecodeError)) or (
-        tomllib is not None and isinstance(exc, tomllib.TOMLDecodeError))
+    """A ``json.JSONDecodeError``, ``tomllib.TOMLDecodeError`` or ``csv.Error`` (without
+    importing any of them: an exception of a module never imported cannot occur)."""
+    kinds = [getattr(sys.modules.get(mod), name, None) for mod, name in
+             (("json", "JSONDecodeError"), ("tomllib", "TOMLDecodeError"), ("csv", "Error"))]
+    return any(k is not None and isinstance(exc, k) for k in kinds)
 
 
 class _OneLineErrors:
@@ -185,8 +189,24 @@ SUMMARIES: dict[str, str] = {
 }
 
 
+def _set_budget(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """``--memory-budget-mb``: the budget of palpate.limits for this command (via its environment variable)."""
+    if value is None:
+        return None
+    import math
+    import os
+
+    if not (math.isfinite(value) and 16 <= value <= 1 << 20):
+        raise click.BadParameter(f"must be a number of MiB in 16..{1 << 20}; got {value:g}", ctx=ctx, param=param)
+    os.environ[MEMORY_BUDGET_ENV] = f"{value:g}"
+    return value
+
+
 @click.group(cls=PalpateGroup, lazy=COMMANDS, summaries=SUMMARIES, epilog=EPILOG)
 @click.version_option(package_name="palpate", help="Show the version and exit.")
+@click.option("--memory-budget-mb", type=float, default=None, expose_value=False,
+              is_eager=True, callback=_set_budget, metavar="MIB",
+              help=f"Memory budget of every size check, MiB (default ${MEMORY_BUDGET_ENV} or {DEFAULT_MEMORY_BUDGET_MB}).")
 def main() -> None:
     """palpate: autonomous robotic palpation and tumor-boundary localization.
 

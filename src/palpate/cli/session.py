@@ -6,17 +6,21 @@ reads off a ruler); :func:`palpate.cli.options.mm` is the one place they become 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import click
 
+from palpate.cli.lab import confirm_motion, lab_fields, lab_options, pop_lab_options
 from palpate.cli.main import PalpateGroup
 from palpate.cli.options import (
     Quantity,
+    check_session_size,
     json_option,
     method_session_config,
     mm,
@@ -45,7 +49,18 @@ def _db_option(f: Any) -> Any:
 def _open(db: Path, *, create: bool = True, readonly: bool = False) -> Any:
     from palpate.runs.store import SessionStore
 
-    return SessionStore(db, create=create, readonly=readonly)
+    store = SessionStore(db, create=create, readonly=readonly)
+    for note in store.notes:  # read-only storage, a migration, a log without checksums
+        click.echo(f"note: {note}", err=True)
+    return store
+
+
+def _output(path: Path | None, session_id: str, suffix: str, db: Path) -> Path:
+    """The output file of a command on ``session_id``: ``path`` or ``<id><suffix>`` with
+    the id sanitized, checked before any work (its directory exists; not the log)."""
+    from palpate.runs.outputs import check_output_path, log_files, output_name
+
+    return check_output_path(path or output_name(session_id, suffix), protect=log_files(db))
 
 
 @click.group("session", cls=PalpateGroup)
@@ -64,12 +79,30 @@ def _ack_printer(enabled: bool) -> Any:
     return ack
 
 
+@contextlib.contextmanager
+def _progress(sid: str, ack: bool) -> Iterator[Callable[[int], None]]:
+    """The run's commit callback: the progress bar (samples committed, on a terminal)
+    and, with ``--ack``, ``ack SEQ`` on stdout."""
+    from palpate.cli.progress import tracked
+
+    printer = _ack_printer(ack)
+    with tracked(f"session {sid}", None, unit="samples") as bar:
+
+        def on_commit(seq: int) -> None:
+            bar.update(completed=seq + 1)
+            if printer is not None:
+                printer(seq)
+
+        yield on_commit
+
+
 @session_group.command("run")
 @_db_option
 @click.option("--protocol", type=click.Choice(["adaptive", "raster"]), default="adaptive", show_default=True,
               help="An adaptive session sliding between the batch points, or a raster scan.")
-@click.option("--tumor", type=click.Choice(["disk", "horseshoe"]), default="disk", show_default=True,
-              help="The simulated phantom's tumor.")
+@click.option("--tumor", type=click.Choice(["disk", "horseshoe", "unknown"]), default=None,
+              help="The phantom's tumor: simulated, or on a real arm the known one the error is measured against "
+                   "(default: disk simulated, unknown on a real arm).")
 @click.option("--area-cm2", type=Quantity("cm²", min=0, min_open=True, metavar="CM2"), default=None,
               help="Tumor area, cm² (default: 1.84 disk, 3.84 horseshoe).")
 @click.option("--recording", "recording", default=None, help="Use an imported recording's map as the tissue (its session id).")
@@ -84,7 +117,8 @@ def _ack_printer(enabled: bool) -> Any:
               help="Indentation depth, mm.")
 @click.option("--position-error-mm", type=Quantity("mm", min=0), default=1.0, show_default=True,
               help="The simulated robot's RMS positioning error, mm.")
-@click.option("--robot", default="sim://PSM1", show_default=True, help="Robot URL (sim://PSM1, or a dVRK arm).")
+@click.option("--robot", default="sim://PSM1", show_default=True, help="Robot URL: sim://PSM1, or a dVRK arm: dvrk://PSM1.")
+@lab_options
 @click.option("--id", "session_id", default=None, help="Session id (default: random).")
 @click.option("--ack", is_flag=True, hidden=True, help="Print 'ack SEQ' after each commit.")
 @click.option("--live", is_flag=True, help="Serve a live view with a stop button on 127.0.0.1 (the [live] extra).")
@@ -92,7 +126,7 @@ def _ack_printer(enabled: bool) -> Any:
 def run_cmd(
     db: Path,
     protocol: str,
-    tumor: str,
+    tumor: str | None,
     area_cm2: float | None,
     recording: str | None,
     width_mm: float,
@@ -126,8 +160,15 @@ def run_cmd(
     from palpate.runs.protocol import physical_session_config
     from palpate.runs.runner import execute, start_run
 
-    if recording:
-        tissue: dict[str, Any] = {"kind": "recording", "session": recording, "noise": noise}
+    lab = pop_lab_options(method)
+    hardware = lab_fields(robot, lab, seed=seed, position_error=mm(position_error_mm))
+    tumor = tumor or ("disk" if robot.startswith("sim:") else "unknown")
+    if tumor == "unknown":
+        tissue: dict[str, Any] = {"kind": "unknown", "noise": noise}
+    elif recording:
+        with _open(db, create=False, readonly=True) as store:  # the recording must exist before anything is written
+            store.info(recording)
+        tissue = {"kind": "recording", "session": recording, "noise": noise}
     else:
         tissue = {"kind": "sigmoid", "shape": tumor, "noise": noise}
         if area_cm2 is not None:
@@ -138,9 +179,21 @@ def run_cmd(
     base = protocol_config(gamma=gamma, alpha=alpha, iterations=iterations, batch_size=batch_size, n_initial=n_initial,
                            base=physical_session_config(noise=noise, seed=seed))
     config = method_session_config(**method, base=base, overrides=overrides)
+    check_session_size(n_grid=grid * grid, grid_text=f"--grid {grid}", n_initial=config.n_initial,
+                       batch_size=config.batch_size, iterations=config.iterations, budget=config.stop.budget,
+                       sliding=protocol == "adaptive", width_m=mm(width_mm), height_m=mm(height_mm),
+                       spacing_m=mm(spacing_mm))
+    if session_id is not None:
+        from palpate.runs.outputs import check_session_id
+
+        check_session_id(session_id)
+    from palpate.robot.safety import SafetyLimits
+
     spec = run_spec(config, seed=seed, protocol=protocol, width=mm(width_mm), height=mm(height_mm), nx=grid, ny=grid,
-                    tissue=tissue, robot={"url": robot, "position_error": mm(position_error_mm), "seed": seed},
-                    probe={"seed": seed}, depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
+                    tissue=tissue, robot=hardware["robot"], probe=hardware["probe"], phantom=hardware["phantom"],
+                    limits=SafetyLimits.thesis(max_force=hardware["max_force"]),
+                    depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
+    confirm_motion(spec, yes=lab.get("yes", False))
     with _open(db) as store:
         sid = start_run(store, spec, session_id=session_id)
         click.echo(f"session {sid}")
@@ -155,7 +208,8 @@ def run_cmd(
             view = LiveServer(db, sid, stop=operator.request, port=live_port).start()
             click.echo(f"live view: {view.url}", err=True)
         try:
-            execute(store, sid, on_commit=_ack_printer(ack), stop_request=AnyStop(operator, FileStopRequest(db, sid)))
+            with _progress(sid, ack) as on_commit:
+                execute(store, sid, on_commit=on_commit, stop_request=AnyStop(operator, FileStopRequest(db, sid)))
         finally:
             if view is not None:
                 view.close()
@@ -167,12 +221,19 @@ def run_cmd(
 @click.argument("session_id")
 @click.option("--allow-code-change", is_flag=True, help="Resume although the code changed (recorded).")
 @click.option("--ack", is_flag=True, hidden=True, help="Print 'ack SEQ' after each commit.")
-def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool) -> None:
-    """Resume an interrupted session from its last committed measurement."""
-    from palpate.runs.runner import execute
+@click.option("--yes", is_flag=True, help="Do not ask before moving a real arm.")
+def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool, yes: bool) -> None:
+    """Resume an interrupted session from its last committed measurement (re-homing and
+    re-registering first; on a real arm, after the same confirmation as run)."""
+    from palpate.runs.runner import RunSpec, execute
 
-    with _open(db, create=False) as store:
-        execute(store, session_id, on_commit=_ack_printer(ack), allow_code_change=allow_code_change)
+    with _open(db, create=False, readonly=True) as store:
+        info = store.info(session_id)
+    if info.status != "complete" and info.kind in ("adaptive", "raster"):
+        confirm_motion(RunSpec.from_dict(info.spec), yes=yes)
+    with _open(db, create=False) as store, _progress(session_id, ack) as on_commit:
+        execute(store, session_id, on_commit=on_commit, allow_code_change=allow_code_change)
+    with _open(db, create=False, readonly=True) as store:
         _summary(store, session_id)
 
 
@@ -221,13 +282,14 @@ def list_cmd(db: Path, as_json: bool) -> None:
     with _open(db, create=False, readonly=True) as store:
         infos = store.sessions()
     if as_json:
-        click.echo(json.dumps([{"id": i.id, "kind": i.kind, "status": i.status, "reason": i.reason, "n": i.n_measurements, "created": i.created, "code_hash": i.code_hash} for i in infos], indent=2))
+        click.echo(json.dumps([{"id": i.id, "kind": i.kind, "status": i.status, "reason": i.reason, "n": i.n_measurements, "created": i.created, "code_hash": i.code_hash, "integrity": i.integrity or "ok"} for i in infos], indent=2))
         return
     if not infos:
         click.echo("no sessions")
     for i in infos:
         reason = f" ({i.reason})" if i.reason else ""
-        click.echo(f"{i.id}  {i.kind:<9} {i.status:<11} {i.n_measurements:>7} measurements{reason}")
+        flag = f"  TAMPERED: {i.integrity}" if i.integrity else ""
+        click.echo(f"{i.id}  {i.kind:<9} {i.status:<11} {i.n_measurements:>7} measurements{reason}{flag}")
 
 
 @session_group.command("export")
@@ -239,7 +301,7 @@ def list_cmd(db: Path, as_json: bool) -> None:
               help="File to write (default: SESSION_ID.csv or SESSION_ID.parquet).")
 def export_cmd(db: Path, session_id: str, fmt: str, output: Path | None) -> None:
     """Export a session's measurements (read-only on the log)."""
-    output = output or Path(f"{session_id}.{fmt}")
+    output = _output(output, session_id, f".{fmt}", db)
     with _open(db, create=False, readonly=True) as store:
         n = store.export_csv(session_id, output) if fmt == "csv" else store.export_parquet(session_id, output)
     click.echo(f"wrote {n} measurements to {output}")
@@ -270,15 +332,35 @@ def import_cmd(db: Path, source: str, no_detrend: bool) -> None:
 @session_group.command("show")
 @_db_option
 @click.argument("session_id")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help="PNG to draw (default: SESSION_ID.png).")
-def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
-    """Summarise a session and draw its stiffness map and boundary (PNG)."""
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="File to write (default: SESSION_ID.png, .geojson, .wkt.csv, .npz or .nc).")
+@click.option("--format", "fmt", type=click.Choice(["png", "geojson", "wkt", "npz", "netcdf"]), default="png", show_default=True,
+              help="png: the figure; geojson, wkt (a CSV of name and WKT): the boundary and the confident sets; "
+                   "npz, netcdf: the mean and sigma maps.")
+@click.option("--frame", type=click.Choice(["tissue", "robot"]), default="tissue", show_default=True,
+              help="Coordinates of the shapes, mm: on the tissue plane (u, v) or in the robot frame (x, y, z).")
+def show_cmd(db: Path, session_id: str, output: Path | None, fmt: str, frame: str) -> None:
+    """Summarise a session and draw its stiffness map and boundary (PNG), or export its
+    boundary, confident sets and maps (--format)."""
     import numpy as np
 
     from palpate.runs.maps import delaunay_map, map_region, plot_samples_map
+    from palpate.runs.outputs import atomic_output
     from palpate.runs.runner import RunSpec, build_tissue, replay
 
-    out = output or Path(f"{session_id}.png")
+    if fmt != "png":
+        from palpate.runs.interchange import session_outputs, write_output
+
+        suffix = {"geojson": ".geojson", "wkt": ".wkt.csv", "npz": ".npz", "netcdf": ".nc"}[fmt]
+        target = _output(output, session_id, suffix, db)
+        if fmt in ("npz", "netcdf") and frame != "tissue":
+            raise click.BadParameter("the maps are on the tissue grid; --frame robot is for geojson and wkt", param_hint="'--frame'")
+        with _open(db, create=False, readonly=True) as store:
+            outputs = session_outputs(store, session_id)
+        write_output(outputs, fmt, target, frame=frame)  # type: ignore[arg-type]
+        click.echo(f"wrote {target} ({fmt}{'' if fmt in ('npz', 'netcdf') else ', ' + frame + ' frame, mm'})")
+        return
+    out = _output(output, session_id, ".png", db)
     with _open(db, create=False, readonly=True) as store:
         info = store.info(session_id)
         click.echo(f"session {info.id}: {info.kind}, {info.status}, {info.n_measurements} measurements, code {info.code_hash}")
@@ -294,7 +376,8 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
             ws = rec.workspace()
             mu = rec.stiffness_map(ws)
             boundary = map_region(mu, ws, 0.7)
-            plot_samples_map(out, ws, mu, rec.uv[rec.valid], boundary=boundary, title=f"recording {rec.name} (alpha 0.7)")
+            plot_samples_map(out, ws, mu, rec.uv[rec.valid], boundary=boundary, title=f"recording {rec.name} (alpha 0.7)",
+                             protect=store.files())
             click.echo(f"boundary area {boundary.area * 1e4:.3f} cm^2 (alpha = 0.7)")
         elif info.kind == "adaptive":
             from palpate.plots import plot_session
@@ -302,7 +385,8 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
             spec = RunSpec.from_dict(info.spec)
             _, shape = build_tissue(spec.tissue, spec.workspace(), store)
             sess = replay(store, session_id)
-            plot_session(sess, out, truth=shape, title=f"session {session_id}")
+            with atomic_output(out, protect=store.files()) as tmp:
+                plot_session(sess, tmp, truth=shape, title=f"session {session_id}")
             m = _metrics(store, session_id)
             if m is not None:
                 click.echo(f"error {m['error_percent']:.3f} % of the search area")
@@ -315,7 +399,7 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
             P = np.column_stack([a["u"], a["v"]])[ok]
             mu = delaunay_map(P, a["value"][ok], ws)
             boundary = map_region(mu, ws, spec.session.level.alpha)
-            plot_samples_map(out, ws, mu, P, boundary=boundary, truth=shape, title=f"raster {session_id}")
+            plot_samples_map(out, ws, mu, P, boundary=boundary, truth=shape, title=f"raster {session_id}", protect=store.files())
     click.echo(f"drew {out}")
 
 
@@ -352,9 +436,11 @@ def watch_cmd(db: Path, session_id: str, port: int, seconds: float | None) -> No
 def report_cmd(db: Path, session_id: str, output: Path) -> None:
     """Write one self-contained HTML report of a session (figures inline)."""
     from palpate.live.report import write_report
+    from palpate.runs.outputs import atomic_output
 
-    with _open(db, create=False, readonly=True) as store:
-        write_report(store, session_id, output)
+    output = _output(output, session_id, ".html", db)
+    with _open(db, create=False, readonly=True) as store, atomic_output(output, protect=store.files()) as tmp:
+        write_report(store, session_id, tmp)
     click.echo(f"wrote {output}")
 
 
