@@ -8,11 +8,15 @@ pose in the robot's base frame, one row per sample) are turned into 2D tissue da
    samples are projected and shifted so the region starts at (0, 0).
 2. **Rows.** A new row starts where ``v`` jumps by more than ``row_gap`` (1 mm) or ``u``
    jumps back by more than 10 mm between consecutive samples.
-3. **Outliers.** A sample further than ``outlier_mads`` (6) median absolute deviations from
-   the running median of its row (window 15 samples) is kept in the log but marked invalid.
-4. **Drift.** Each row's baseline (its ``baseline_quantile``, 20 %, of the valid values) is
-   moved to the median of all rows' baselines: the row-to-row drift is removed, the
-   contrast within rows kept.
+3. **Outliers.** A sample further from the running median of its row (window 15
+   samples) than both ``outlier_mads`` (6) robust deviations of the row's residuals and
+   ``min_deviation`` (8) times the probe's noise (reading units; by default the
+   recording's own, from consecutive differences) is kept in the log but marked invalid.
+4. **Drift.** The drift-aware model (:mod:`palpate.gp.drift`) fits the map jointly with
+   a per-row baseline (none, one offset per row, or an offset plus a slowly varying
+   term along the row), chosen by evidence; the fitted baseline is subtracted. The
+   same cleaning (:func:`clean_samples`) serves recordings, their replays and simulated
+   sweeps (:mod:`palpate.runs.sweeps`).
 
 :meth:`SweepRecording.stiffness_map` interpolates the cleaned samples with the exact GP (on
 per-cell means over ``cell`` = 1 mm cells, which keeps it far inside the GP's memory
@@ -33,11 +37,20 @@ from numpy.typing import ArrayLike, NDArray
 
 from palpate.errors import DataError
 from palpate.geometry import Workspace, as_points
+from palpate.gp.drift import DriftOptions, fit_drift
 from palpate.gp.model import GaussianProcess, GPHyperparameters
 from palpate.probe.recording import read_dvrk_sweep
 from palpate.tissue.plane import TissuePlane, fit_plane
 
-__all__ = ["SweepRecording", "RecordedTissue", "import_recording", "recording_from_store", "store_recording"]
+__all__ = [
+    "SweepRecording",
+    "RecordedTissue",
+    "clean_samples",
+    "flag_outliers",
+    "import_recording",
+    "recording_from_store",
+    "store_recording",
+]
 
 F64 = NDArray[np.float64]
 
@@ -73,10 +86,42 @@ class SweepRecording:
         w, h = self.workspace_extent
         return Workspace(w, h, (0.0, 0.0), nx, ny)
 
-    def stiffness_map(self, workspace: Workspace, *, cell: float = 1e-3, lengthscale: float = 2.5e-3, noise_std: float = 0.05) -> F64:
+    def without_rows(self, drop: ArrayLike) -> SweepRecording:
+        """The recording with the rows ``drop`` left out, cleaned again from the raw
+        readings with the same settings (the drift model refitted)."""
+        keep = ~np.isin(self.rows, np.asarray(drop).reshape(-1))
+        if keep.sum() < 10:
+            raise DataError(f"dropping rows {np.asarray(drop).tolist()} leaves {int(keep.sum())} samples")
+        _, rows = np.unique(self.rows[keep], return_inverse=True)
+        rows = rows.astype(np.intp)
+        i = self.info
+        values, valid, clean = clean_samples(
+            self.uv[keep], self.raw[keep], rows, outlier_mads=float(i.get("outlier_mads", 6.0)),
+            min_deviation=float(i.get("outlier_min_deviation", 8.0)), probe_noise=i.get("noise_units"),
+            detrend=bool(i.get("detrend", True)),
+        )
+        info = {**i, **clean, "n": int(keep.sum()), "rows": int(rows.max() + 1)}
+        return SweepRecording(self.name, self.uv[keep], values, self.raw[keep], self.positions[keep], rows, valid,
+                              self.plane, self.sha256, info)
+
+    @property
+    def map_lengthscale(self) -> float | tuple[float, float]:
+        """The map lengthscale, m: the drift model's pair (along, across the rows), each
+        at least 2.5 mm; 2.5 mm without the model."""
+        ell = self.info.get("map_lengthscale_m")
+        if ell is None:
+            return 2.5e-3
+        lu, lv = (float(e) for e in np.maximum(np.asarray(ell, dtype=np.float64), 2.5e-3))
+        return (lu, lv)
+
+    def stiffness_map(
+        self, workspace: Workspace, *, cell: float = 1e-3, lengthscale: float | tuple[float, float] | None = None, noise_std: float = 0.05
+    ) -> F64:
         """GP mean (N,) of the valid samples on ``workspace.grid``: samples are averaged
         over ``cell`` x ``cell`` m cells first (keeps the exact GP small); Matern 3/2,
-        ``lengthscale`` m, ``noise_std`` a fraction of the range, baseline mean."""
+        ``lengthscale`` m (None: :attr:`map_lengthscale`), ``noise_std`` a fraction of the
+        range, baseline mean."""
+        lengthscale = self.map_lengthscale if lengthscale is None else lengthscale
         p = self.uv[self.valid]
         v = self.values[self.valid]
         key = np.floor(p / cell).astype(np.int64)
@@ -107,13 +152,96 @@ def _running_median(x: F64, w: int) -> F64:
     return np.asarray(median_filter(x, size=w, mode="nearest"), dtype=np.float64)
 
 
+def _noise_units(values: F64, rows: NDArray[np.intp]) -> float:
+    """The probe's noise (reading units) as the recording shows it: the median over rows
+    of the robust deviation (1.4826 MAD) of consecutive differences over sqrt(2)."""
+    est = []
+    for r in np.unique(rows):
+        x = values[(rows == r) & np.isfinite(values)]
+        if len(x) >= 5:
+            d = np.diff(x)
+            est.append(1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0))
+    return float(np.median(est)) if est else 0.0
+
+
+def flag_outliers(
+    values: F64,
+    rows: NDArray[np.intp],
+    *,
+    outlier_mads: float = 6.0,
+    min_deviation: float = 8.0,
+    probe_noise: float | None = None,
+    window: int = 15,
+) -> tuple[NDArray[np.bool_], float]:
+    """Valid mask (m,) and the noise unit used: a sample is an outlier when it is further
+    from its row's running median (``window`` samples) than both ``outlier_mads`` robust
+    deviations of that row's residuals and ``min_deviation`` times ``probe_noise``
+    (reading units; None: :func:`_noise_units` of the recording). The floor keeps a
+    smooth row, whose residual spread is far below the probe's noise, from losing its
+    ordinary samples."""
+    noise = _noise_units(values, rows) if probe_noise is None else float(probe_noise)
+    if not (noise >= 0 and math.isfinite(noise)):
+        raise DataError(f"probe_noise must be >= 0 reading units; got {probe_noise!r}")
+    valid = np.isfinite(values)
+    for r in np.unique(rows):
+        m = np.flatnonzero((rows == r) & valid)
+        if len(m) < 3:
+            continue
+        x = values[m]
+        res = x - _running_median(x, window)
+        mad = float(np.median(np.abs(res - np.median(res)))) * 1.4826
+        limit = max(outlier_mads * mad, min_deviation * noise)
+        if limit > 0:
+            valid[m[np.abs(res) > limit]] = False
+    return valid, noise
+
+
+def clean_samples(
+    uv: F64,
+    raw: F64,
+    rows: NDArray[np.intp],
+    *,
+    outlier_mads: float = 6.0,
+    min_deviation: float = 8.0,
+    probe_noise: float | None = None,
+    detrend: bool = True,
+    drift: DriftOptions | None = None,
+) -> tuple[F64, NDArray[np.bool_], dict[str, Any]]:
+    """Outliers and drift of sliding samples: ``(values (m,), valid (m,), info)``.
+
+    ``uv`` (m, 2) m, ``raw`` (m,) readings, ``rows`` (m,) the slide of each sample in
+    the order taken. Outliers by :func:`flag_outliers`; then, with ``detrend``, the
+    drift-aware model (:func:`palpate.gp.drift.fit_drift`, chosen by evidence) and
+    ``values = raw - baseline``; without it ``values = raw``. The same cleaning serves
+    imported recordings, their replays and a live session's slides."""
+    valid, noise = flag_outliers(raw, rows, outlier_mads=outlier_mads, min_deviation=min_deviation, probe_noise=probe_noise)
+    info: dict[str, Any] = {
+        "outliers": int((~valid).sum()),
+        "outlier_mads": outlier_mads,
+        "outlier_min_deviation": min_deviation,
+        "noise_units": noise,
+        "detrend": detrend,
+    }
+    values = raw.astype(np.float64).copy()
+    if detrend and valid.sum() >= 10:
+        y = np.where(valid, raw, np.nan)
+        fit = fit_drift(uv, y, rows, options=drift)
+        values = raw - fit.baseline
+        info["drift"] = fit.to_dict()
+        h = fit.hyper[fit.model]
+        info["map_lengthscale_m"] = [h["lengthscale_u"], h["lengthscale_v"]]
+    return values, valid, info
+
+
 def import_recording(
     path: str | os.PathLike[str],
     *,
     row_gap: float = 1e-3,
     outlier_mads: float = 6.0,
-    baseline_quantile: float = 0.2,
+    min_deviation: float = 8.0,
+    probe_noise: float | None = None,
     detrend: bool = True,
+    drift: DriftOptions | None = None,
 ) -> SweepRecording:
     """Import a sweep CSV into tissue coordinates (see the module docstring)."""
     p = Path(path)
@@ -134,37 +262,15 @@ def import_recording(
     uv, _ = plane.to_tissue(P)
     uv = np.maximum(uv, 0.0)
     rows = _rows(uv, row_gap)
-    valid = np.ones(len(values), dtype=bool)
-    for r in np.unique(rows):
-        m = rows == r
-        x = values[m]
-        med = _running_median(x, 15)
-        res = x - med
-        mad = float(np.median(np.abs(res - np.median(res)))) * 1.4826
-        if mad > 0:
-            valid[np.flatnonzero(m)[np.abs(res) > outlier_mads * mad]] = False
-    corrected = values.copy()
-    base: dict[int, float] = {}
-    if detrend:
-        for r in np.unique(rows):
-            m = (rows == r) & valid
-            if m.sum() >= 3:
-                base[int(r)] = float(np.quantile(values[m], baseline_quantile))
-        if base:
-            ref = float(np.median(list(base.values())))
-            for r, b in base.items():
-                corrected[rows == r] += ref - b
+    corrected, valid, clean = clean_samples(uv, values, rows, outlier_mads=outlier_mads, min_deviation=min_deviation,
+                                            probe_noise=probe_noise, detrend=detrend, drift=drift)
     sha = hashlib.sha256(p.read_bytes()).hexdigest()
     info = {
         "n": int(len(values)),
         "rows": int(rows.max() + 1),
-        "outliers": int((~valid).sum()),
         "plane_singular_values_m": S.tolist(),
-        "row_baselines": base,
         "row_gap_m": row_gap,
-        "outlier_mads": outlier_mads,
-        "baseline_quantile": baseline_quantile,
-        "detrend": detrend,
+        **clean,
     }
     return SweepRecording(p.stem, uv, corrected, values, P, rows, valid, plane, sha, info)
 

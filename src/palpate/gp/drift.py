@@ -1,0 +1,316 @@
+"""A drift-aware measurement model for sliding samples: map + per-slide baseline.
+
+A sliding probe's reading is the tissue's map plus a baseline that belongs to the slide
+(a contact): it jumps between slides (a whole-row offset), may step inside one (a
+partial-row offset) and creeps (a ramp). The model fitted here is one GP on the samples
+of all slides,
+
+``y_i = c + f(x_i) + a_{r_i} + g_{r_i}(s_i) + e_i``
+
+with ``f`` the map (Matern 3/2 in the tissue plane, one lengthscale per axis), ``a_r`` one
+offset per slide (variance ``s_o^2``), ``g_r`` a slowly varying baseline along each
+slide (Matern 3/2 in the path length ``s``, lengthscale ``l_d``, independent between
+slides) and ``e`` the noise. Three nested models are fitted by type-II maximum
+likelihood (analytic gradients, L-BFGS-B in log parameters):
+
+* ``"none"``: no baseline term (``c + f + e``),
+* ``"offset"``: ``+ a_r``,
+* ``"drift"``: ``+ a_r + g_r(s)``.
+
+The model is chosen by the Bayesian information criterion on the log evidence
+(``log p(y) - k/2 log n``, ``k`` the hyperparameters, ``n`` the binned observations): a
+baseline term is kept only when the evidence pays for it, so sweeps without drift keep
+the plain map. Samples are first binned per slide into ``cell`` m of path length (the
+mean of a bin with noise variance ``s_n^2 / count``), which keeps the exact GP small; the
+fitted baseline is then evaluated at every sample (``DriftFit.baseline``), and
+``y - baseline`` is the drift-corrected reading.
+
+The map and the baseline are told apart by what they are: the map is continuous across
+slides, the baseline is private to a slide and slower than ``drift_lengthscale_min``
+along it. Values are normalised (median, robust range) inside the fit; every output is in
+the caller's units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import minimize
+
+from palpate.errors import ConfigError, DataError
+
+__all__ = ["DRIFT_MODELS", "DriftModel", "DriftOptions", "DriftFit", "fit_drift", "path_length"]
+
+F64 = NDArray[np.float64]
+DriftModel = Literal["none", "offset", "drift"]
+DRIFT_MODELS: tuple[DriftModel, ...] = ("none", "offset", "drift")
+
+_S3 = math.sqrt(3.0)
+#: Hyperparameter names of each model, in the order of the log-parameter vector.
+_PARAMS: dict[str, tuple[str, ...]] = {
+    "none": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std"),
+    "offset": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std"),
+    "drift": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std", "drift_std", "drift_lengthscale"),
+}
+
+
+@dataclass(frozen=True)
+class DriftOptions:
+    """Settings of :func:`fit_drift` (lengths in metres).
+
+    ``models``: the candidates (a subset of ``"none"``, ``"offset"``, ``"drift"``;
+    ``("none",)`` turns the model off). ``cell``: bin length along a slide, m.
+    ``lengthscale_bounds``: the map's lengthscale range, m. ``drift_lengthscale_min`` /
+    ``_max``: the baseline's lengthscale range along a slide, m (the lower bound is what
+    keeps the baseline slower than an inclusion). ``max_bins``: the cell grows until the
+    bins are at most this many. ``penalty``: nats per hyperparameter and unit of
+    ``log n`` (0.5 is BIC).
+    """
+
+    models: tuple[DriftModel, ...] = DRIFT_MODELS
+    cell: float = 2e-3
+    lengthscale_bounds: tuple[float, float] = (1.5e-3, 12e-3)
+    drift_lengthscale_min: float = 8e-3
+    drift_lengthscale_max: float = 0.5
+    max_bins: int = 400
+    penalty: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.models or any(m not in DRIFT_MODELS for m in self.models):
+            raise ConfigError(f"DriftOptions.models must be a non-empty subset of {DRIFT_MODELS}; got {self.models!r}")
+        if not (self.cell > 0 and math.isfinite(self.cell)):
+            raise ConfigError(f"DriftOptions.cell must be > 0 metres; got {self.cell!r}")
+        lo, hi = self.lengthscale_bounds
+        if not (0 < lo < hi):
+            raise ConfigError(f"DriftOptions.lengthscale_bounds must be 0 < low < high metres; got {self.lengthscale_bounds!r}")
+        if not (0 < self.drift_lengthscale_min < self.drift_lengthscale_max):
+            raise ConfigError(
+                "DriftOptions.drift_lengthscale_min must be in (0, drift_lengthscale_max); got "
+                f"{self.drift_lengthscale_min!r}, {self.drift_lengthscale_max!r}"
+            )
+        if self.max_bins < 10:
+            raise ConfigError(f"DriftOptions.max_bins must be >= 10; got {self.max_bins!r}")
+        if not (self.penalty >= 0 and math.isfinite(self.penalty)):
+            raise ConfigError(f"DriftOptions.penalty must be >= 0; got {self.penalty!r}")
+
+
+@dataclass(frozen=True)
+class DriftFit:
+    """What :func:`fit_drift` found.
+
+    ``model``: the chosen model. ``scores``: BIC-penalised log evidence of each fitted
+    model (nats). ``hyper``: each model's hyperparameters (lengths in m, standard
+    deviations in reading units). ``baseline`` (m,): the chosen model's posterior mean
+    baseline at every sample, reading units, zero for ``"none"``. ``n_bins``: binned
+    observations the evidence was computed on.
+    """
+
+    model: DriftModel
+    scores: dict[str, float]
+    hyper: dict[str, dict[str, float]]
+    baseline: F64 = field(repr=False)
+    n_bins: int
+
+    @property
+    def lengthscale(self) -> float:
+        """The chosen model's map lengthscale, m (the geometric mean of its two axes)."""
+        h = self.hyper[self.model]
+        return float(math.sqrt(h["lengthscale_u"] * h["lengthscale_v"]))
+
+    def corrected(self, y: ArrayLike) -> F64:
+        """``y - baseline`` (m,): the drift-corrected readings."""
+        return np.asarray(y, dtype=np.float64) - self.baseline
+
+    def to_dict(self) -> dict[str, object]:
+        return {"model": self.model, "scores": dict(self.scores), "hyper": {k: dict(v) for k, v in self.hyper.items()}, "n_bins": self.n_bins}
+
+
+def path_length(points: ArrayLike, slide: ArrayLike) -> F64:
+    """Path length (m,) m travelled since the start of each slide, for ``points`` (m, 2)
+    in the order they were taken and their ``slide`` index (m,)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    r = np.asarray(slide).reshape(-1)
+    step = np.concatenate([[0.0], np.hypot(*np.diff(p, axis=0).T)])
+    step[np.concatenate([[True], r[1:] != r[:-1]])] = 0.0
+    out = np.empty(len(p))
+    for k in np.unique(r):
+        m = r == k
+        out[m] = np.cumsum(step[m])
+    return out
+
+
+def _m32(d: F64, ell: float) -> tuple[F64, F64]:
+    """Matern 3/2 correlation of distances ``d`` and its derivative in log ``ell``."""
+    a = _S3 * d / ell
+    e = np.exp(-a)
+    return (1.0 + a) * e, a * a * e
+
+
+def _pairwise(A: F64) -> F64:
+    if A.ndim == 1:
+        return np.abs(A[:, None] - A[None, :])
+    sq = np.sum(A * A, axis=1)
+    return np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * (A @ A.T), 0.0))
+
+
+class _Problem:
+    """The binned observations and their fixed distance matrices."""
+
+    def __init__(self, X: F64, y: F64, w: F64, slide: NDArray[np.intp], s: F64) -> None:
+        self.X, self.y, self.w, self.slide, self.s = X, y, w, slide, s
+        self.n = len(y)
+        self.Du2 = (X[:, 0][:, None] - X[:, 0][None, :]) ** 2
+        self.Dv2 = (X[:, 1][:, None] - X[:, 1][None, :]) ** 2
+        self.same = (slide[:, None] == slide[None, :]).astype(np.float64)
+        self.Ds = np.abs(s[:, None] - s[None, :])
+
+    def nll(self, theta: F64, model: str) -> tuple[float, F64]:
+        """Negative log evidence and its gradient in the log parameters."""
+        p = np.exp(theta)
+        sf, lu, lv, sn = p[0], p[1], p[2], p[3]
+        qu, qv = self.Du2 / (lu * lu), self.Dv2 / (lv * lv)
+        a = _S3 * np.sqrt(qu + qv)
+        e = np.exp(-a)
+        kf = (1.0 + a) * e
+        K = 1.0 + sf * sf * kf
+        grads = [2 * sf * sf * kf, sf * sf * 3 * e * qu, sf * sf * 3 * e * qv, np.diag(2 * sn * sn / self.w)]
+        K = K + np.diag(sn * sn / self.w)
+        if model in ("offset", "drift"):
+            so = p[4]
+            K = K + so * so * self.same
+            grads.append(2 * so * so * self.same)
+        if model == "drift":
+            sd, ld = p[5], p[6]
+            kd, dkd = _m32(self.Ds, ld)
+            kd = kd * self.same
+            K = K + sd * sd * kd
+            grads += [2 * sd * sd * kd, sd * sd * dkd * self.same]
+        K[np.diag_indices_from(K)] += 1e-8
+        try:
+            c = cho_factor(K, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            return 1e10, np.zeros_like(theta)
+        alpha = cho_solve(c, self.y, check_finite=False)
+        nll = 0.5 * float(self.y @ alpha) + float(np.sum(np.log(np.diag(c[0])))) + 0.5 * self.n * math.log(2 * math.pi)
+        W = np.outer(alpha, alpha) - cho_solve(c, np.eye(self.n), check_finite=False)
+        g = np.array([-0.5 * float(np.sum(W * G)) for G in grads])
+        return nll, g
+
+    def posterior_alpha(self, theta: F64, model: str) -> F64:
+        p = np.exp(theta)
+        a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
+        K = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a) + np.diag(p[3] ** 2 / self.w)
+        if model in ("offset", "drift"):
+            K = K + p[4] ** 2 * self.same
+        if model == "drift":
+            K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same
+        K[np.diag_indices_from(K)] += 1e-8
+        return np.asarray(cho_solve(cho_factor(K, lower=True, check_finite=False), self.y, check_finite=False))
+
+
+def _bin(X: F64, y: F64, slide: NDArray[np.intp], s: F64, cell: float) -> tuple[F64, F64, F64, NDArray[np.intp], F64]:
+    key = np.column_stack([slide, np.floor(s / cell).astype(np.int64)])
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    cnt = np.bincount(inv).astype(np.float64)
+    mean = lambda v: np.bincount(inv, v) / cnt  # noqa: E731
+    Xb = np.column_stack([mean(X[:, 0]), mean(X[:, 1])])
+    rb = np.zeros(len(cnt), dtype=np.intp)
+    rb[inv] = slide
+    return Xb, mean(y), cnt, rb, mean(s)
+
+
+def fit_drift(
+    points: ArrayLike,
+    values: ArrayLike,
+    slide: ArrayLike,
+    *,
+    along: ArrayLike | None = None,
+    options: DriftOptions | None = None,
+) -> DriftFit:
+    """Fit the drift-aware model to sliding samples and choose its baseline by evidence.
+
+    ``points`` (m, 2) m in the tissue plane, ``values`` (m,) readings, ``slide`` (m,)
+    the slide (contact) each sample belongs to, ``along`` (m,) m the path length within
+    its slide (default: :func:`path_length` of ``points`` in their order). Non-finite
+    values are left out of the fit and get the baseline of their place.
+    """
+    opt = options or DriftOptions()
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    r = np.asarray(slide).reshape(-1).astype(np.intp)
+    if not (len(P) == len(v) == len(r)):
+        raise DataError(f"points, values and slide must have one entry per sample; got {len(P)}, {len(v)}, {len(r)}")
+    s = path_length(P, r) if along is None else np.asarray(along, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(v) & np.all(np.isfinite(P), axis=1) & np.isfinite(s)
+    if ok.sum() < 10:
+        raise DataError(f"the drift model needs at least 10 finite samples; got {int(ok.sum())}")
+    center = float(np.median(v[ok]))
+    lo, hi = np.quantile(v[ok], [0.01, 0.99])
+    scale = float(hi - lo) or float(np.std(v[ok])) or 1.0
+    cell = opt.cell
+    while True:
+        Xb, yb, cnt, rb, sb = _bin(P[ok], (v[ok] - center) / scale, r[ok], s[ok], cell)
+        if len(yb) <= opt.max_bins:
+            break
+        cell *= 1.5
+    prob = _Problem(Xb, yb - float(np.median(yb)), cnt, rb, sb)
+    span = float(np.ptp(sb)) if len(sb) > 1 else 1.0
+    lf_lo, lf_hi = opt.lengthscale_bounds
+    ld_hi = max(opt.drift_lengthscale_max, 2 * opt.drift_lengthscale_min)
+    bounds = {
+        "signal_std": (1e-3, 10.0),
+        "lengthscale_u": (lf_lo, lf_hi),
+        "lengthscale_v": (lf_lo, lf_hi),
+        "noise_std": (1e-4, 2.0),
+        "offset_std": (1e-4, 10.0),
+        "drift_std": (1e-4, 10.0),
+        "drift_lengthscale": (opt.drift_lengthscale_min, ld_hi),
+    }
+    init = {"signal_std": 0.3, "lengthscale_u": min(max(3e-3, lf_lo), lf_hi),
+            "lengthscale_v": min(max(3e-3, lf_lo), lf_hi), "noise_std": 0.05, "offset_std": 0.1,
+            "drift_std": 0.1, "drift_lengthscale": min(max(0.5 * span, opt.drift_lengthscale_min), ld_hi)}
+    fitted: dict[str, F64] = {}
+    scores: dict[str, float] = {}
+    hyper: dict[str, dict[str, float]] = {}
+    for model in DRIFT_MODELS:
+        if model not in opt.models:
+            continue
+        names = _PARAMS[model]
+        prev = fitted.get("offset") if model == "drift" else fitted.get("none") if model == "offset" else None
+        starts = [np.log([init[k] for k in names])]
+        if prev is not None:
+            starts.append(np.concatenate([prev, np.log([init[k] for k in names[len(prev):]])]))
+        best: tuple[float, F64] | None = None
+        for x0 in starts:
+            res = minimize(prob.nll, x0, args=(model,), jac=True, method="L-BFGS-B",
+                           bounds=[tuple(np.log(bounds[k])) for k in names], options={"maxiter": 80})
+            if best is None or res.fun < best[0]:
+                best = (float(res.fun), np.asarray(res.x))
+        assert best is not None
+        fitted[model] = best[1]
+        scores[model] = -best[0] - opt.penalty * len(names) * math.log(prob.n)
+        p = np.exp(best[1])
+        hyper[model] = {k: float(val) * (scale if k.endswith("_std") else 1.0) for k, val in zip(names, p, strict=True)}
+    chosen: DriftModel = max(scores, key=lambda m: scores[m])  # type: ignore[arg-type,return-value]
+    baseline = np.zeros(len(v))
+    if chosen != "none":
+        theta = fitted[chosen]
+        p = np.exp(theta)
+        alpha = prob.posterior_alpha(theta, chosen)
+        for k in np.unique(r):
+            m = r == k
+            mb = rb == k
+            if not mb.any():
+                continue
+            b = np.full(int(m.sum()), p[4] ** 2 * float(alpha[mb].sum()))
+            if chosen == "drift":
+                kd, _ = _m32(np.abs(s[m][:, None] - sb[mb][None, :]), p[6])
+                b = b + p[5] ** 2 * (kd @ alpha[mb])
+            baseline[m] = b * scale
+    return DriftFit(chosen, scores, hyper, baseline, prob.n)
