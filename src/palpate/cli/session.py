@@ -248,23 +248,40 @@ def export_cmd(db: Path, session_id: str, fmt: str, output: Path | None) -> None
 @session_group.command("import")
 @_db_option
 @click.argument("source")
-@click.option("--no-detrend", is_flag=True, help="Keep the row-to-row baseline drift.")
-def import_cmd(db: Path, source: str, no_detrend: bool) -> None:
-    """Import a recorded dVRK sweep CSV (value,x_m,y_m,z_m,r11..r33) as a session.
+@click.option("--no-detrend", is_flag=True, help="Keep the baseline drift (no drift-aware model).")
+@click.option("--figure", "figure", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also draw the map and its boundary to this PNG.")
+@click.option("--pose-topic", default=None, help="Bags: the tool-tip pose topic (default /PSM1/measured_cp).")
+@click.option("--probe-topic", default=None, help="Bags: the probe reading topic (default /palp/reading).")
+def import_cmd(db: Path, source: str, no_detrend: bool, figure: Path | None, pose_topic: str | None, probe_topic: str | None) -> None:
+    """Import a recorded dVRK sweep (CSV: value,x_m,y_m,z_m,r11..r33; or a ROS 1/2 bag) as a session.
 
-    SOURCE is a file, or a shipped example: example:disk, example:horseshoe."""
-    from palpate.runs.examples import resolve_input
-    from palpate.runs.recordings import import_recording, store_recording
+    SOURCE is a file, a shipped example (example:disk, example:horseshoe) or a registry
+    dataset (dataset:NAME, fetched once and cached; the [data] extra)."""
+    from palpate.runs.import_source import import_any
+    from palpate.runs.recordings import store_recording
 
-    path = resolve_input(source)
-    rec = import_recording(path, detrend=not no_detrend)
+    rec, path = import_any(source, detrend=not no_detrend, pose_topic=pose_topic, probe_topic=probe_topic)
     with _open(db) as store:
         sid = store_recording(store, rec, source=str(path))
     w, h = rec.workspace_extent
+    model = rec.info.get("drift", {}).get("model", "off")
     click.echo(
         f"session {sid}: recording {rec.name}, {len(rec.values)} samples in {rec.info['rows']} rows over "
-        f"{w * 1e3:.1f} x {h * 1e3:.1f} mm, {rec.info['outliers']} outliers marked invalid"
+        f"{w * 1e3:.1f} x {h * 1e3:.1f} mm, {rec.info['outliers']} outliers marked invalid, drift model {model}"
     )
+    from palpate.runs.maps import map_region, region_parts
+
+    ws = rec.workspace()
+    mu = rec.stiffness_map(ws)
+    boundary = map_region(mu, ws, 0.7)
+    areas = [g.area * 1e4 for g in region_parts(boundary)]
+    click.echo(f"{len(areas)} region(s) at alpha 0.7: " + (", ".join(f"{a:.3f}" for a in areas) or "none") + " cm^2")
+    if figure is not None:
+        from palpate.runs.maps import plot_samples_map
+
+        plot_samples_map(figure, ws, mu, rec.uv[rec.valid], boundary=boundary, title=f"recording {rec.name} (alpha 0.7)")
+        click.echo(f"drew {figure}")
 
 
 @session_group.command("show")

@@ -13,7 +13,7 @@ from palpate.errors import DataError
 from palpate.geometry import Shape, Workspace
 from palpate.gpas.boundary import implicit_level, region
 
-__all__ = ["delaunay_map", "map_region", "plot_samples_map"]
+__all__ = ["delaunay_map", "map_region", "plot_samples_map", "region_parts"]
 
 F64 = NDArray[np.float64]
 
@@ -41,6 +41,12 @@ def delaunay_map(points: ArrayLike, values: ArrayLike, workspace: Workspace) -> 
 def map_region(mu: ArrayLike, workspace: Workspace, alpha: float) -> BaseGeometry:
     """``{mu > h}`` with the thesis's implicit level ``h = min + alpha (max - min)``."""
     return region(mu, workspace, implicit_level(mu, alpha))
+
+
+def region_parts(region: BaseGeometry, *, min_area: float = 0.0) -> list[BaseGeometry]:
+    """The polygons of ``region`` with an area above ``min_area`` m^2, largest first."""
+    parts = [g for g in getattr(region, "geoms", [region]) if not g.is_empty and g.area > min_area]
+    return sorted(parts, key=lambda g: -g.area)
 
 
 def plot_samples_map(

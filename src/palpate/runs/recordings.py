@@ -48,6 +48,7 @@ __all__ = [
     "clean_samples",
     "flag_outliers",
     "import_recording",
+    "recording_from_arrays",
     "recording_from_store",
     "store_recording",
 ]
@@ -246,7 +247,36 @@ def import_recording(
     """Import a sweep CSV into tissue coordinates (see the module docstring)."""
     p = Path(path)
     sweep = read_dvrk_sweep(p)
-    values, P = sweep.value, sweep.position_m
+    sha = hashlib.sha256(p.read_bytes()).hexdigest()
+    return recording_from_arrays(p.stem, sweep.value, sweep.position_m, sha=sha, source=str(p), row_gap=row_gap,
+                                 outlier_mads=outlier_mads, min_deviation=min_deviation, probe_noise=probe_noise,
+                                 detrend=detrend, drift=drift)
+
+
+def recording_from_arrays(
+    name: str,
+    values: ArrayLike,
+    positions: ArrayLike,
+    *,
+    sha: str = "",
+    source: str = "",
+    row_gap: float = 1e-3,
+    outlier_mads: float = 6.0,
+    min_deviation: float = 8.0,
+    probe_noise: float | None = None,
+    detrend: bool = True,
+    drift: DriftOptions | None = None,
+) -> SweepRecording:
+    """A :class:`SweepRecording` of readings ``values`` (m,) taken at tool-tip
+    ``positions`` (m, 3) m in the robot frame, in the order taken (steps 1 to 4 of the
+    module docstring); ``source`` names them in errors."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    P = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    if len(values) != len(P) or len(values) < 10:
+        raise DataError(f"{source or name}: {len(values)} readings at {len(P)} positions; a sweep needs at least 10 of each, one per reading")
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(values))):
+        raise DataError(f"{source or name}: non-finite readings or positions")
+    p = Path(source or name)
     fit = fit_plane(P)
     c = np.asarray(fit.centroid_m)
     S = np.asarray(fit.singular_values)
@@ -264,7 +294,6 @@ def import_recording(
     rows = _rows(uv, row_gap)
     corrected, valid, clean = clean_samples(uv, values, rows, outlier_mads=outlier_mads, min_deviation=min_deviation,
                                             probe_noise=probe_noise, detrend=detrend, drift=drift)
-    sha = hashlib.sha256(p.read_bytes()).hexdigest()
     info = {
         "n": int(len(values)),
         "rows": int(rows.max() + 1),
@@ -272,7 +301,7 @@ def import_recording(
         "row_gap_m": row_gap,
         **clean,
     }
-    return SweepRecording(p.stem, uv, corrected, values, P, rows, valid, plane, sha, info)
+    return SweepRecording(name, uv, corrected, values, P, rows, valid, plane, sha, info)
 
 
 class RecordedTissue:
