@@ -74,7 +74,7 @@ class DriftOptions:
 
     models: tuple[DriftModel, ...] = DRIFT_MODELS
     cell: float = 2e-3
-    lengthscale_bounds: tuple[float, float] = (1.5e-3, 12e-3)
+    lengthscale_bounds: tuple[float, float] = (2.5e-3, 12e-3)
     drift_lengthscale_min: float = 8e-3
     drift_lengthscale_max: float = 0.5
     max_bins: int = 400

@@ -5,8 +5,8 @@ downloads it once into the cache (``$PALPATE_DATA_DIR``, else pooch's per-user c
 and checks the checksum, and :func:`load_dataset` converts it to a
 :class:`~palpate.runs.recordings.SweepRecording` (the dVRK sweep CSV format). The
 shipped examples (``example:NAME``) need no network; ``dataset:NAME`` on the command
-line names a registry entry. ``base_url`` replaces the registry's host (a mirror, or a
-local server).
+line names a registry entry. ``base_url`` (or ``$PALPATE_DATA_URL``) replaces the
+registry's host (a mirror, or a local server).
 """
 
 from __future__ import annotations
@@ -78,6 +78,7 @@ def fetch_dataset(name: str, *, base_url: str | None = None, cache: str | os.Pat
     if name not in reg:
         raise ConfigError(f"unknown dataset {name!r}; expected one of {', '.join(reg) or 'none'}")
     d = reg[name]
+    base_url = base_url or os.environ.get("PALPATE_DATA_URL") or None
     try:
         import pooch
     except ImportError as e:  # pragma: no cover - depends on the installation

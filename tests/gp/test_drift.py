@@ -1,0 +1,57 @@
+"""The drift-aware model: off without drift, on with it, and the offsets it recovers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from palpate.errors import ConfigError, DataError
+from palpate.gp.drift import DriftOptions, fit_drift, path_length
+from palpate.probe.drift import ProbeDrift
+
+
+def _raster(seed: int, drift: ProbeDrift) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """8 rows 3 mm apart, 30 mm long, a sample per mm, over a smooth 8 mm bump."""
+    rng = np.random.default_rng(seed)
+    pts, rows = [], []
+    for r in range(8):
+        u = np.arange(0, 30e-3, 1e-3)
+        pts.append(np.column_stack([u if r % 2 == 0 else u[::-1], np.full(u.size, r * 3e-3)]))
+        rows.append(np.full(u.size, r))
+    P, R = np.concatenate(pts), np.concatenate(rows)
+    d = np.hypot(P[:, 0] - 15e-3, P[:, 1] - 10.5e-3)
+    y = 1.0 / (1.0 + np.exp((d - 5e-3) / 1e-3)) + rng.normal(0.0, 0.02, size=len(P))
+    off = drift.offsets(R, path_length(P, R))
+    return P, y + off, R, off
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_no_drift_keeps_the_plain_map(seed: int) -> None:
+    P, y, R, _ = _raster(seed, ProbeDrift())
+    fit = fit_drift(P, y, R)
+    assert fit.model == "none"
+    assert np.all(fit.baseline == 0)
+
+
+def test_row_offsets_are_chosen_and_recovered() -> None:
+    P, y, R, off = _raster(2, ProbeDrift("row", 0.4, seed=5))
+    fit = fit_drift(P, y, R)
+    assert fit.model in ("offset", "drift")
+    true = np.array([off[R == r].mean() for r in range(8)])
+    est = np.array([fit.baseline[R == r].mean() for r in range(8)])
+    assert np.corrcoef(true, est)[0, 1] > 0.95
+    assert np.ptp(est - true) < 0.35  # of offsets spread over 1.4
+    assert fit.scores[fit.model] > fit.scores["none"] + 10
+
+
+def test_turning_the_model_off_and_bad_settings() -> None:
+    P, y, R, _ = _raster(0, ProbeDrift("row", 0.4, seed=5))
+    assert fit_drift(P, y, R, options=DriftOptions(models=("none",))).model == "none"
+    with pytest.raises(ConfigError, match="models"):
+        DriftOptions(models=("sideways",))  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="drift_lengthscale_min"):
+        DriftOptions(drift_lengthscale_min=1.0)
+    with pytest.raises(DataError, match="one entry per sample"):
+        fit_drift(P, y[:-1], R)
+    with pytest.raises(ConfigError, match="ProbeDrift.kind"):
+        ProbeDrift("sideways")  # type: ignore[arg-type]

@@ -1,0 +1,41 @@
+"""The drift-aware model against a known drift: simulated rasters with whole-row
+offsets, partial-row offsets and ramps, each compared with the same sweep without drift."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from palpate.probe.drift import ProbeDrift
+from palpate.runs.sweeps import SweptPhantom, boundary_error, simulated_sweep
+
+SMALL = SweptPhantom(width=30e-3, height=27e-3)
+
+
+def test_small_sweep_row_offsets_are_removed_and_no_drift_keeps_the_plain_map() -> None:
+    ws, shape = SMALL.workspace(nx=60, ny=54), SMALL.shape()
+    base = simulated_sweep(SMALL, ProbeDrift(), seed=0)
+    assert base.info["drift"]["model"] == "none"
+    drifted = simulated_sweep(SMALL, ProbeDrift("row", 0.3, seed=0), seed=0)
+    raw = simulated_sweep(SMALL, ProbeDrift("row", 0.3, seed=0), seed=0, detrend=False)
+    assert drifted.info["drift"]["model"] != "none"
+    e0, e1, e_raw = (boundary_error(r, shape, ws) for r in (base, drifted, raw))
+    assert e1 < 0.5 * e_raw
+    assert e1 < 2.0 * e0 + 0.5
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("kind", ["row", "partial", "ramp"])
+def test_ten_seeds_of_drift_stay_near_the_sweep_without_drift(kind: str) -> None:
+    ph = SweptPhantom()
+    ws, shape = ph.workspace(), ph.shape()
+    with_drift, without = [], []
+    chosen_without = 0
+    for seed in range(10):
+        base = simulated_sweep(ph, ProbeDrift(), seed=seed)
+        chosen_without += base.info["drift"]["model"] != "none"
+        without.append(boundary_error(base, shape, ws))
+        with_drift.append(boundary_error(simulated_sweep(ph, ProbeDrift(kind, 0.3, seed=seed), seed=seed), shape, ws))
+    assert chosen_without <= 1, f"the drift model was chosen on {chosen_without} of 10 sweeps without drift"
+    ratio = float(np.mean(with_drift) / np.mean(without))
+    assert ratio <= 1.2, f"{kind}: mean boundary error {np.mean(with_drift):.3f} % with drift, {np.mean(without):.3f} % without ({ratio:.2f}x)"
