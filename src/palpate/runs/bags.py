@@ -11,8 +11,9 @@ topic (default)            type                               used
                            or any message with ``data``)      ``force.z``)
 =========================  =================================  =======================
 
-Every probe message is paired with the last pose received before it (bag receive
-time, ns); probe messages before the first pose are left out. The pure-Python
+Every probe message is paired with the last pose stamped at or before it (header
+stamps; the bag's receive times when the probe message has no header); readings
+before the first pose, and non-finite ones (out of contact), are left out. The pure-Python
 ``rosbags`` reader needs no ROS installation.
 """
 
@@ -59,8 +60,8 @@ def read_bag(path: str | os.PathLike[str], *, pose_topic: str = DEFAULT_POSE_TOP
     p = Path(path)
     if not p.exists():
         raise DataError(f"no such bag: {str(p)!r}")
-    values: list[float] = []
-    positions: list[tuple[float, float, float]] = []
+    poses: list[tuple[int, float, float, float]] = []
+    readings: list[tuple[int, float]] = []
     try:
         with AnyReader([p]) as reader:
             topics = {c.topic for c in reader.connections}
@@ -68,23 +69,64 @@ def read_bag(path: str | os.PathLike[str], *, pose_topic: str = DEFAULT_POSE_TOP
                 if t not in topics:
                     raise DataError(f"{str(p)!r} has no topic {t!r}; it has {', '.join(sorted(topics)) or 'none'}")
             conns = [c for c in reader.connections if c.topic in (pose_topic, probe_topic)]
-            last: tuple[float, float, float] | None = None
-            for conn, _t, raw in reader.messages(connections=conns):
+            stamped = True
+            for conn, t_ns, raw in reader.messages(connections=conns):
                 msg = reader.deserialize(raw, conn.msgtype)
+                header = getattr(msg, "header", None)
+                stamped = stamped and header is not None
+                key = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec) if header is not None else int(t_ns)
                 if conn.topic == pose_topic:
                     q = msg.pose.position
-                    last = (float(q.x), float(q.y), float(q.z))
-                elif last is not None:
-                    values.append(_reading(msg))
-                    positions.append(last)
+                    poses.append((key, float(q.x), float(q.y), float(q.z)))
+                else:
+                    readings.append((key, _reading(msg)))
+            if not stamped:  # a reading without a header: pair by the bag's receive times
+                raise _Unstamped
+        values, positions = _pair(poses, readings)
+    except _Unstamped:
+        values, positions = _read_by_receive_time(p, pose_topic, probe_topic)
     except DataError:
         raise
     except Exception as e:  # rosbags raises its own errors for damaged bags
         raise DataError(f"cannot read the bag {str(p)!r}: {e}") from e
-    if not values:
+    if not len(values):
         raise DataError(f"{str(p)!r}: no {probe_topic!r} message after a {pose_topic!r} pose")
     h = hashlib.sha256()
     for f in sorted(p.rglob("*")) if p.is_dir() else [p]:
         if f.is_file():
             h.update(f.read_bytes())
-    return np.asarray(values, dtype=np.float64), np.asarray(positions, dtype=np.float64), h.hexdigest()
+    return values, positions, h.hexdigest()
+
+
+class _Unstamped(Exception):
+    pass
+
+
+def _pair(poses: list[tuple[int, float, float, float]], readings: list[tuple[int, float]]) -> tuple[F64, F64]:
+    """Each finite reading with the last pose stamped at or before it."""
+    if not poses or not readings:
+        return np.zeros(0), np.zeros((0, 3))
+    P = np.asarray(sorted(poses, key=lambda r: r[0]), dtype=np.float64)
+    R = np.asarray(sorted(readings, key=lambda r: r[0]), dtype=np.float64)
+    tp = np.asarray([r[0] for r in sorted(poses, key=lambda r: r[0])], dtype=np.int64)
+    tr = np.asarray([r[0] for r in sorted(readings, key=lambda r: r[0])], dtype=np.int64)
+    i = np.searchsorted(tp, tr, side="right") - 1
+    ok = (i >= 0) & np.isfinite(R[:, 1])
+    return R[ok, 1], P[i[ok], 1:]
+
+
+def _read_by_receive_time(p: Path, pose_topic: str, probe_topic: str) -> tuple[F64, F64]:
+    from rosbags.highlevel import AnyReader
+
+    poses: list[tuple[int, float, float, float]] = []
+    readings: list[tuple[int, float]] = []
+    with AnyReader([p]) as reader:
+        conns = [c for c in reader.connections if c.topic in (pose_topic, probe_topic)]
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == pose_topic:
+                q = msg.pose.position
+                poses.append((int(t_ns), float(q.x), float(q.y), float(q.z)))
+            else:
+                readings.append((int(t_ns), _reading(msg)))
+    return _pair(poses, readings)

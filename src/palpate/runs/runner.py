@@ -243,6 +243,7 @@ def execute(
     on_commit: Callable[[int], None] | None = None,
     allow_code_change: bool = False,
     stop_request: Callable[[], str | None] | None = None,
+    on_sample: Callable[[Sample], None] | None = None,
 ) -> Session | None:
     """Run (or resume) stored session ``session_id`` to completion on its robot.
 
@@ -256,7 +257,9 @@ def execute(
     samples it could not take stay in ``store``'s buffer, and calling ``execute`` again
     with the same store (the resume) flushes them first (``on_commit`` for each), then
     goes on. ``stop_request`` (returns a reason or None) is the controller's operator
-    stop (:class:`~palpate.robot.safety.PalpationController`). Returns the finished
+    stop (:class:`~palpate.robot.safety.PalpationController`). ``on_sample(sample)`` is
+    called with every new sample after its commit (e.g. a ROS publisher,
+    :class:`palpate.robot.ros_probe.RosSamplePublisher`). Returns the finished
     :class:`Session` for adaptive runs.
     """
     info = store.info(session_id)
@@ -290,6 +293,8 @@ def execute(
             store.append(session_id, sample_to_row(s, valid=ok))
             if on_commit is not None:
                 on_commit(s.seq)
+            if on_sample is not None:
+                on_sample(s)
 
         controller: list[PalpationController] = []
 
