@@ -18,9 +18,9 @@ from click.testing import CliRunner
 
 from palpate.cli.session import session_group
 from palpate.errors import DataError
+from palpate.probe.recording import read_dvrk_sweep
 from palpate.runs.bags import read_bag
 from palpate.runs.examples import example_path
-from palpate.probe.recording import read_dvrk_sweep
 from palpate.runs.recordings import recording_from_arrays
 from palpate.runs.store import SessionStore
 from tests.conftest import REPO
@@ -34,7 +34,7 @@ def _write_ros2_bag(path: Path, values: np.ndarray, positions: np.ndarray) -> No
     Pose, Wrench = ts.types["geometry_msgs/msg/PoseStamped"], ts.types["geometry_msgs/msg/WrenchStamped"]
     H, T = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
     P, Q = ts.types["geometry_msgs/msg/Pose"], ts.types["geometry_msgs/msg/Point"]
-    O, W = ts.types["geometry_msgs/msg/Quaternion"], ts.types["geometry_msgs/msg/Wrench"]
+    Quat, W = ts.types["geometry_msgs/msg/Quaternion"], ts.types["geometry_msgs/msg/Wrench"]
     V = ts.types["geometry_msgs/msg/Vector3"]
     with Writer(path, version=8) as w:
         cp = w.add_connection("/PSM1/measured_cp", Pose.__msgtype__, typestore=ts)
@@ -42,7 +42,7 @@ def _write_ros2_bag(path: Path, values: np.ndarray, positions: np.ndarray) -> No
         for i, (v, (x, y, z)) in enumerate(zip(values, positions, strict=True)):
             t = 10**9 + i * 10**7
             h = H(stamp=T(sec=t // 10**9, nanosec=t % 10**9), frame_id="PSM1_base")
-            pose = Pose(header=h, pose=P(position=Q(x=x, y=y, z=z), orientation=O(x=0.0, y=0.0, z=0.0, w=1.0)))
+            pose = Pose(header=h, pose=P(position=Q(x=x, y=y, z=z), orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0)))
             wr = Wrench(header=h, wrench=W(force=V(x=0.0, y=0.0, z=float(v)), torque=V(x=0.0, y=0.0, z=0.0)))
             w.write(cp, t, ts.serialize_cdr(pose, Pose.__msgtype__))
             w.write(cr, t + 1000, ts.serialize_cdr(wr, Wrench.__msgtype__))
