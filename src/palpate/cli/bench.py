@@ -85,3 +85,44 @@ def sweep(trials: int, seed: int, as_json: bool, output: Path | None) -> None:
 
     _report(sweep_case(trials=trials, seed=seed), as_json=as_json, output=output)
 
+
+
+@bench.command()
+@click.argument("sources", nargs=-1, required=True)
+@click.option("--method", "methods", multiple=True, default=("evr", "ils-ucb"), show_default=True,
+              help="Method preset to replay (repeat).")
+@click.option("--iterations", default=10, show_default=True, type=click.IntRange(1), help="Batches per session.")
+@click.option("--batch-size", default=10, show_default=True, type=click.IntRange(1), help="Points per batch.")
+@click.option("--alpha", default=0.7, show_default=True, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+              help="Implicit level of the boundaries.")
+@click.option("--drop-rows/--no-drop-rows", default=True, show_default=True,
+              help="Also measure the stability when any single row is dropped (one replay per row).")
+@seed_option("Seed of the sessions and the replay noise (an integer >= 0).")
+@json_option("Print the lines as one JSON list instead of text.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help=_OUTPUT_HELP)
+def replay(sources: tuple[str, ...], methods: tuple[str, ...], iterations: int, batch_size: int, alpha: float,
+           drop_rows: bool, seed: int, as_json: bool, output: Path | None) -> None:
+    """Methods on recorded rasters replayed as phantoms, against the full raster's boundary.
+
+    SOURCES: sweep CSVs, bags, example:NAME or dataset:NAME. Per recording and method:
+    symmetric difference (cm²) and Hausdorff distance (mm) to the full raster's boundary,
+    the largest Hausdorff move when one row is dropped, samples and path length."""
+    from palpate.bench.replay import replay_recording
+    from palpate.gpas.methods import method_config
+    from palpate.runs.import_source import import_any
+
+    for m in methods:
+        method_config(m)  # an unknown method fails before any work
+    results = []
+    for src in sources:
+        rec, _ = import_any(src)
+        for r in replay_recording(rec, methods, alpha=alpha, iterations=iterations, batch_size=batch_size, seed=seed,
+                                  drop_rows=drop_rows):
+            if not as_json:
+                click.echo(r.line())
+            results.append(r)
+    if as_json:
+        click.echo(json.dumps([r.to_dict() for r in results], indent=2))
+    if output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(json.dumps([r.to_dict() for r in results], indent=2))
