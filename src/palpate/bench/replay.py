@@ -22,8 +22,8 @@ from shapely.geometry.base import BaseGeometry
 
 from palpate.errors import ConfigError
 from palpate.geometry import Workspace
-from palpate.gpas import Session
 from palpate.gp import make_model
+from palpate.gpas import Session
 from palpate.gpas.methods import method_config
 from palpate.paths import path_length, sample_path
 from palpate.runs.maps import map_region
