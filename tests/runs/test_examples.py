@@ -48,6 +48,7 @@ def test_session_import_of_an_example_maps_one_compact_region_over_the_phantom(t
     db = tmp_path / "log.db"
     r = CliRunner().invoke(session_group, ["import", "--db", str(db), f"example:{name}"])
     assert r.exit_code == 0, r.output
+    assert "1 region(s) at alpha 0.7" in r.output and "drift model none" in r.output
     sid = r.output.split()[1].rstrip(":")
     with SessionStore(db) as store:
         rec = recording_from_store(store, sid)

@@ -120,3 +120,18 @@ def test_real_recordings_localise_one_tumor(name: str) -> None:
         # exp2 carries about 4,000 units of drift between rows and ramps within rows: the
         # evidence keeps a baseline along the rows.
         assert rec.info["drift"]["model"] == "drift"
+
+
+@need_data
+@pytest.mark.long
+@pytest.mark.xfail(reason="with rows 3.3 mm apart a dropped row through the inclusion's edge moves the boundary by "
+                          "1.3 to 2.1 mm (exp1, exp4); exp2's small second region comes and goes", strict=False)
+@pytest.mark.parametrize("name", ["exp1", "exp2", "exp4"])
+def test_real_recordings_boundary_moves_less_than_1_mm_when_a_row_is_dropped(name: str) -> None:
+    rec = import_recording(RECORDINGS / f"{name}.csv")
+    ws = rec.workspace()
+    full = map_region(rec.stiffness_map(ws), ws, 0.7)
+    for r in range(rec.info["rows"]):
+        less = rec.without_rows([r])
+        moved = full.boundary.hausdorff_distance(map_region(less.stiffness_map(ws), ws, 0.7).boundary)
+        assert moved < 1e-3, f"{name}: dropping row {r} moves the boundary by {moved * 1e3:.2f} mm"
