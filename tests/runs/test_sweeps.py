@@ -25,8 +25,8 @@ def test_small_sweep_row_offsets_are_removed_and_no_drift_keeps_the_plain_map() 
 
 
 @pytest.mark.long
-@pytest.mark.xfail(reason="the drift model is chosen correctly, but the boundary error with drift is 1.5x to 3.5x "
-                          "that without (seeds 0-3 of the default phantom), not within 1.2x", strict=False)
+@pytest.mark.xfail(reason="the drift model is chosen correctly, but the mean boundary error with drift is 2.1x (row), 3.8x "
+                          "(partial), 2.9x (ramp) that without (seeds 0-9), not within 1.2x", strict=False)
 @pytest.mark.parametrize("kind", ["row", "partial", "ramp"])
 def test_ten_seeds_of_drift_stay_near_the_sweep_without_drift(kind: str) -> None:
     ph = SweptPhantom()
