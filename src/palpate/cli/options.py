@@ -171,12 +171,18 @@ def noise_options(*, noise: float = 0.01, bias: float = 0.0) -> Decorator:
     )
 
 
+#: The default ``--method``: :data:`palpate.gpas.methods.DEFAULT_METHOD` (a literal here, so
+#: that the command line starts without importing the numerics; a test keeps them equal).
+DEFAULT_METHOD = "adaptive"
+
+
 def method_options(*, gamma: float = 0.5, alpha: float = 0.5) -> Decorator:
     """A named method and the options that override its settings."""
     return _compose(
-        click.option("--method", "-m", default=None,
-                     help="A named method (ils-ucb, evr, ucb or a preset of palpate.gpas.methods); its acquisition, "
-                          "lengthscale and level are the defaults of the options below."),
+        click.option("--method", "-m", default=DEFAULT_METHOD, show_default=True,
+                     help="A named method (adaptive, the default; ils-ucb, the thesis's; evr, ucb or a preset of "
+                          "palpate.gpas.methods); its acquisition, lengthscale and level are the defaults of the "
+                          "options below."),
         click.option("--algorithm", "-a", default=None,
                      help="Acquisition (evr, ucb, ils-ucb, misclassification, straddle, lse, lse-intersect) or a "
                           "schedule such as 'ils-ucb:3,misclassification'. Default: the method's, else ils-ucb."),

@@ -302,7 +302,17 @@ def show_cmd(db: Path, session_id: str, output: Path | None) -> None:
             spec = RunSpec.from_dict(info.spec)
             _, shape = build_tissue(spec.tissue, spec.workspace(), store)
             sess = replay(store, session_id)
-            plot_session(sess, out, truth=shape, title=f"session {session_id}")
+            from palpate.errors import NoContrastError
+            from palpate.gpas.coverage import region_summary
+
+            try:
+                regions = region_summary(sess.region()).text()
+                hidden = f"; probability of an unseen tumor of radius >= {sess.config.coverage.min_radius * 1e3:g} mm " \
+                         f"<= {sess.hidden_tumor_probability():.3f}"
+            except NoContrastError as exc:
+                regions, hidden = f"no region ({exc})", ""
+            click.echo(f"found {regions}{hidden}")
+            plot_session(sess, out, truth=shape, title=f"session {session_id}: {regions}")
             m = _metrics(store, session_id)
             if m is not None:
                 click.echo(f"error {m['error_percent']:.3f} % of the search area")

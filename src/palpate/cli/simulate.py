@@ -11,6 +11,7 @@ import click
 
 from palpate.cli.main import PalpateCommand
 from palpate.cli.options import (
+    DEFAULT_METHOD,
     confidence_defaults,
     console,
     count_fallbacks,
@@ -34,10 +35,11 @@ __all__ = ["demo", "simulate", "resolve_tumor"]
 @out_dir_option("the figure (demo.png)")
 @seed_option()
 @json_option()
-@click.option("--method", "-m", default="ils-ucb", show_default=True,
-              help="A named method (ils-ucb, evr, ucb or a preset of palpate.gpas.methods).")
+@click.option("--method", "-m", default=DEFAULT_METHOD, show_default=True,
+              help="A named method (adaptive, the default; ils-ucb, the thesis's; evr, ucb or a preset of "
+                   "palpate.gpas.methods).")
 def demo(out_dir: Path, seed: int, as_json: bool, method: str) -> None:
-    """One simulated session on the thesis's horseshoe (1 % noise), ILS-UCB by default.
+    """One simulated session on the thesis's horseshoe (1 % noise), the adaptive method by default.
 
     Prints the boundary error after every iteration, the confident inside/outside sets
     and their margin, and writes a figure of the stiffness mean with the samples, the
@@ -135,6 +137,10 @@ def _run_and_report(
     caught.n += sim.level_fallbacks
     session = sim.session
     metrics = session.metrics(shape)
+    from palpate.gpas.coverage import region_summary
+
+    regions = region_summary(session.region())
+    hidden = session.hidden_tumor_probability()
     conf = session.confident_sets(delta=delta, rng=seed, radius=confidence.radius, kernels=confidence.kernels)
     inside_ok, outside_ok, inside_excess, outside_excess = conf.check(shape)
     # Early fallbacks (too few samples on one side) are expected; report the final level's.
@@ -145,7 +151,10 @@ def _run_and_report(
         "tumor": shape.name, "method": method, "algorithm": algorithm, "level_rule": session.level_rule.name,
         "level": session.level(), "noise": noise, "bias": bias, "seed": seed,
         "n_measurements": session.n_measurements, "stopped": session.stopped, "path_length_mm": session.path_length * 1e3,
-        "metrics": metrics.to_dict(), "history": history,
+        "metrics": metrics.to_dict(), "history": history, "regions": regions.to_dict(),
+        "hidden_tumor": {"probability": hidden, "min_radius_mm": config.coverage.min_radius * 1e3,
+                         "bound": config.coverage.bound},
+        "trend": session.trend, "kernel": session.posterior().kernel,
         "confident": {**conf.summary(), "inside_in_tumor": inside_ok, "outside_outside_tumor": outside_ok,
                       "inside_excess_mm2": inside_excess, "outside_excess_mm2": outside_excess},
         "level_fallbacks": fallbacks, "n_level_fallback_warnings": n_fallbacks,
@@ -154,9 +163,12 @@ def _run_and_report(
         from palpate.plots import plot_session
 
         path = plot_session(session, figure, truth=shape,
-                            title=f"{method or algorithm} on the {shape.name}: error {metrics.error_percent:.3f} % (seed {seed})",
+                            title=f"{method or algorithm} on the {shape.name}: error {metrics.error_percent:.3f} %, "
+                                  f"{regions.text()} (seed {seed})",
                             extra_regions={f"inside, 1-δ = {1 - conf.delta:g}": conf.inside,
-                                           f"outside, 1-δ = {1 - conf.delta:g}": conf.outside})
+                                           f"outside, 1-δ = {1 - conf.delta:g}": conf.outside,
+                                           **({"unknown (unexplored)": conf.unknown} if conf.unknown is not None
+                                              and not conf.unknown.is_empty else {})})
         out["figure"] = str(path)
     if as_json:
         click.echo(json.dumps(out, indent=2, default=_json_default))
@@ -167,11 +179,19 @@ def _run_and_report(
         f"Hausdorff {metrics.hausdorff_mm:.2f} mm; {session.n_measurements} measurements, "
         f"tour length {session.path_length * 1e3:.0f} mm; seed {seed}"
     )
+    bound = config.coverage.bound
+    con.print(
+        f"found {regions.text()}; probability of an unseen tumor of radius ≥ {config.coverage.min_radius * 1e3:g} mm "
+        f"≤ {hidden:.3f}" + (f" (bound {bound:g}{'' if hidden <= bound else ', NOT met'})" if bound is not None else "")
+        + f"; model: {'linear trend' if session.trend else 'no trend'}, {session.posterior().kernel} kernel"
+    )
     if session.stopped:
         con.print(f"stopped early after {session.n_measurements} measurements: {session.stopped}")
     con.print(
         f"level h = {out['level']:.4f} ({session.level_rule.name}); confident sets at 1 - δ = {1 - conf.delta:g} "
         f"(z = {conf.z:.2f}, {conf.method}): inside {conf.inside.area * 1e6:.1f} mm², margin {conf.margin_area_mm2:.1f} mm², "
+        + (f"of it unknown (unexplored) {conf.unknown.area * 1e6:.1f} mm², " if conf.unknown is not None else "") +
+        f"outside {conf.outside.area * 1e6:.1f} mm², "
         f"margin width mean {conf.mean_width_mm:.2f} mm, max {conf.max_width_mm:.2f} mm; "
         f"inside set in the tumor: {'yes' if inside_ok else f'no ({inside_excess:.2f} mm² outside)'}, "
         f"outside set clear of it: {'yes' if outside_ok else f'no ({outside_excess:.2f} mm² inside)'}"

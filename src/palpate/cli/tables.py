@@ -143,7 +143,12 @@ def _print_paired(con: Any, table: Any, out_dir: Path, rows: Any = None) -> None
 @click.command(cls=PalpateCommand)
 @click.option("--method", "-m", "methods", multiple=True, required=True,
               help="Methods to compare (repeat; the first is the baseline), e.g. -m ils-ucb -m evr.")
-@click.option("--tumor", "tumors", multiple=True, help="Tumors (repeat); default disk and horseshoe.")
+@click.option("--tumor", "tumors", multiple=True,
+              help="Tumors (repeat): a named phantom (palpate.tissue.phantoms) or a file in the thesis's 50 x 25 mm "
+                   "workspace: WKT (.wkt), GeoJSON (.json/.geojson) in --units, or a top-view mask image (.png); "
+                   "default disk and horseshoe.")
+@click.option("--units", default="mm", show_default=True, type=click.Choice(["mm", "cm", "m"]),
+              help="Length unit of a WKT or GeoJSON tumor file.")
 @click.option("--noise", "noises", multiple=True, type=_FRACTION,
               help="Noise levels, fractions of the stiffness range (repeat); default 0.01 and 0.10.")
 @click.option("--bias", "biases", multiple=True, type=_BIAS,
@@ -152,17 +157,20 @@ def _print_paired(con: Any, table: Any, out_dir: Path, rows: Any = None) -> None
 @jobs_option()
 @seed_option("Base seed (the trial seeds derive from it; an integer >= 0).")
 @out_dir_option("compare.md, compare.csv and paired.md")
-def compare(methods: tuple[str, ...], tumors: tuple[str, ...], noises: tuple[float, ...], biases: tuple[float, ...],
-            trials: int, jobs: int, seed: int, out_dir: Path) -> None:
+def compare(methods: tuple[str, ...], tumors: tuple[str, ...], units: str, noises: tuple[float, ...],
+            biases: tuple[float, ...], trials: int, jobs: int, seed: int, out_dir: Path) -> None:
     """Run several methods on the same seeds and print paired per-seed differences."""
     from palpate.experiments.compare import compare_rows, run_compare
+    from palpate.experiments.trial import thesis_tumor
 
     con = console()
     if len(methods) < 2:
         raise UsageFailure(f"--method: compare needs at least two methods (the first is the baseline); got {list(methods)}")
     ms = check_methods(methods)
     rows = compare_rows(noises, biases)
-    tus = tuple(tumors) or ("disk", "horseshoe")
+    tus = tuple(_tumor_key(t, units) for t in tumors) or ("disk", "horseshoe")
+    for t in tus:
+        thesis_tumor(t)  # a bad name or file fails here, in one line, before any trial runs
     n = len(rows) * len(tus) * len(ms) * trials
     with _tracked(con, f"compare ({jobs} workers)", n) as (fallbacks, done):
         comparison = run_compare(ms, rows=rows, tumors=tus, trials=trials, seed=seed, jobs=jobs, on_result=done)
@@ -171,6 +179,13 @@ def compare(methods: tuple[str, ...], tumors: tuple[str, ...], noises: tuple[flo
     _print_paired(con, comparison.table, out_dir, comparison.paired)
     _print_fallbacks(con, fallbacks)
     con.print(f"wrote {md} and {csv_path} ({comparison.table.seconds:.1f} s, seed {seed})")
+
+
+def _tumor_key(tumor: str, units: str) -> str:
+    """A trial's tumor: a phantom name as is, a WKT/GeoJSON file with its unit (``path#cm``)."""
+    if tumor.lower().endswith((".wkt", ".json", ".geojson")) and units != "mm":
+        return f"{tumor}#{units}"
+    return tumor
 
 
 def _print_table31(con: Any, table: Any, *, title: str = "Table 3.1", thesis: bool = True) -> None:

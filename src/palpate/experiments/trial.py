@@ -43,9 +43,49 @@ SHORT_KEYS: Mapping[str, str] = {
 }
 
 
+#: Length units a shape file's name may state after ``#`` (``"lesion.wkt#cm"``), in metres.
+SHAPE_FILE_UNITS: Mapping[str, float] = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+_SHAPE_SUFFIXES = (".wkt", ".json", ".geojson", ".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
 def thesis_tumor(name: str, workspace: Workspace | None = None) -> Shape:
-    """The registered tumor ``name`` (:mod:`palpate.tissue.phantoms`) in ``workspace``."""
-    return phantom(name, workspace)
+    """The tumor ``name`` in ``workspace`` (the thesis's by default): a registered phantom
+    (:mod:`palpate.tissue.phantoms`), or a shape file: WKT (``.wkt``) or GeoJSON
+    (``.json``, ``.geojson``) in mm unless the name ends in ``#cm`` or ``#m``, or a top-view
+    mask image spanning the workspace (``.png`` and other image types)."""
+    from pathlib import Path
+
+    from palpate.errors import GeometryError
+    from palpate.tissue.phantoms import PHANTOMS
+
+    ws = workspace or thesis_workspace()
+    if name in PHANTOMS:
+        return phantom(name, ws)
+    path, _, unit = name.rpartition("#") if "#" in name else (name, "", "mm")
+    p = Path(path)
+    if p.suffix.lower() not in _SHAPE_SUFFIXES or unit not in SHAPE_FILE_UNITS:
+        return phantom(name, ws)  # the registry's one-line error
+    if not p.is_file():
+        raise ConfigError(f"tumor file {path!r} does not exist (a tumor is one of {', '.join(PHANTOMS)} or a file)")
+    suffix = p.suffix.lower()
+    if suffix in (".wkt", ".json", ".geojson"):
+        try:
+            text = p.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"could not read tumor file {path!r}: {exc}") from exc
+        scale = SHAPE_FILE_UNITS[unit]
+        try:
+            shape = (Shape.from_wkt(text, name=p.stem, scale=scale) if suffix == ".wkt"
+                     else Shape.from_geojson(text, name=p.stem, scale=scale))
+        except (ValueError, AttributeError) as exc:
+            raise GeometryError(f"could not read tumor file {path!r}: {exc}") from exc
+    else:
+        shape = Shape.from_mask_image(p, ws, name=p.stem)
+    if not shape.within(ws):
+        x0, y0, x1, y1 = shape.geometry.bounds
+        raise GeometryError(f"tumor file {path!r} spans x {x0 * 1e3:.1f}..{x1 * 1e3:.1f} mm, y {y0 * 1e3:.1f}.."
+                            f"{y1 * 1e3:.1f} mm: outside the {ws.width * 1e3:g} x {ws.height * 1e3:g} mm workspace")
+    return shape
 
 
 def run_session(

@@ -202,6 +202,11 @@ class ConfidentSets:
         Width of the margin along the estimated boundary, mm (``inf`` when a set is empty).
     margin_area_mm2:
         Area of the margin, mm^2.
+    unknown:
+        The part of the margin farther than a stated distance from the estimated
+        boundary: tissue the data can vouch for neither way (unexplored), reported as
+        unknown rather than outside; ``None`` when the sets were restricted to the
+        boundary neighbourhood (there it is classified by the estimate).
     """
 
     inside: BaseGeometry
@@ -213,6 +218,7 @@ class ConfidentSets:
     mean_width_mm: float
     max_width_mm: float
     margin_area_mm2: float
+    unknown: BaseGeometry | None = None
 
     def __post_init__(self) -> None:
         _check_delta(self.delta)
@@ -233,7 +239,10 @@ class ConfidentSets:
 
     def summary(self) -> dict[str, float | str]:
         """A JSON-friendly summary (areas mm^2, widths mm)."""
-        return {
+        extra: dict[str, float | str] = {}
+        if self.unknown is not None:
+            extra["unknown_area_mm2"] = float(self.unknown.area) * 1e6
+        return {**extra,
             "delta": self.delta,
             "z": self.z,
             "method": self.method,
@@ -342,6 +351,7 @@ def posterior_confident_sets(
     rng: np.random.Generator | int | None = 0,
     radius: float | None = None,
     kernels: Sequence[str] | None = None,
+    unknown_beyond: float | None = None,
 ) -> ConfidentSets:
     """Confident sets of ``posterior``'s estimate at ``level``, at ``1 - delta``.
 
@@ -354,6 +364,9 @@ def posterior_confident_sets(
     (:func:`intersect_confident_sets`), so that they are confident under every model. A
     smooth kernel chosen for its fit of the edge (SE) is over-confident at low noise;
     adding Matern 3/2 makes the sets right far more often.
+
+    ``unknown_beyond`` (metres; with ``radius=None`` only): the margin farther than this
+    from the estimated boundary is also returned as ``unknown`` (:class:`ConfidentSets`).
     """
     _check_delta(delta)
     if method not in ("simultaneous", "pointwise"):
@@ -372,7 +385,7 @@ def posterior_confident_sets(
         return confident_sets(m, std, ws, h, z=z, delta=delta, level_std=s_h, method=method, mask=mask)
 
     if method == "pointwise" and not kernels:
-        return one(posterior, mu, posterior.sigma)
+        return _with_unknown(one(posterior, mu, posterior.sigma), mu, ws, h, radius, unknown_beyond)
     if not posterior.exact:
         raise ConfigError("confident sets (simultaneous, or under several kernels) need the exact GaussianProcess")
     out = [one(posterior, mu, posterior.sigma)]
@@ -381,7 +394,18 @@ def posterior_confident_sets(
             continue
         g, mk = _refit(posterior, k)
         out.append(one(g, mk, g.grid_std))
-    return out[0] if len(out) == 1 else intersect_confident_sets(out, mu, ws, h)
+    sets = out[0] if len(out) == 1 else intersect_confident_sets(out, mu, ws, h)
+    return _with_unknown(sets, mu, ws, h, radius, unknown_beyond)
+
+
+def _with_unknown(sets: ConfidentSets, mu: F64, workspace: Workspace, level: float, radius: float | None,
+                  beyond: float | None) -> ConfidentSets:
+    """``sets`` with ``unknown``: its margin farther than ``beyond`` metres from ``{mu = level}``."""
+    if radius is not None or beyond is None:
+        return sets
+    lines = isolines(mu, workspace, level)
+    unknown = sets.margin if lines.is_empty else sets.margin.difference(lines.buffer(float(beyond)))
+    return replace(sets, unknown=unknown)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ __all__ = [
     "ModelConfig",
     "LevelConfig",
     "StopConfig",
+    "CoverageConfig",
     "SessionConfig",
 ]
 
@@ -190,6 +191,10 @@ class ModelConfig:
 
     ``fit_hyperparameters``: refit the hyperparameters by marginal likelihood after every
     tell once 20 measurements are in.
+
+    ``trend_select``: after every completed batch the session takes the trend model or
+    the zero-mean model, whichever the evidence prefers (:mod:`palpate.gpas.evidence`;
+    ``trend`` is then only the starting model; exact GP only).
     """
 
     kernel: str = "matern32"
@@ -200,6 +205,7 @@ class ModelConfig:
     trend: bool = False
     kernel_select: tuple[str, ...] | None = None
     fit_hyperparameters: bool = False
+    trend_select: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.lengthscale, list):
@@ -211,6 +217,10 @@ class ModelConfig:
             raise ConfigError(f"model.mean must be zero, constant, baseline or linear; got {self.mean!r}")
         if not isinstance(self.trend, bool):
             raise ConfigError(f"model.trend must be true or false; got {self.trend!r}")
+        if not isinstance(self.trend_select, bool):
+            raise ConfigError(f"model.trend_select must be true or false; got {self.trend_select!r}")
+        if self.trend_select and self.mean != "zero":
+            raise ConfigError(f"model.trend_select=True chooses between mean='zero' and a trend; got model.mean={self.mean!r}")
         if self.trend and self.mean not in ("zero", "linear"):
             raise ConfigError(f"model.trend=True uses mean='linear'; got model.mean={self.mean!r}")
         _check_kernel_names("model.kernel_select", self.kernel_select, choice=True)
@@ -279,6 +289,38 @@ class StopConfig:
 
 
 @dataclass(frozen=True)
+class CoverageConfig:
+    """Exploration at a stated scale: no tumor of radius ``min_radius`` or more left unseen.
+
+    ``min_radius``: the smallest tumor the session is asked to find, metres (3 mm).
+    ``bound``: the expected-area stopping rule may not stop the session while the
+    hidden-tumor probability (:mod:`palpate.gpas.coverage`) is above this (``None``: no
+    coverage rule). ``per_batch``: the most points of a batch that go to the most probable
+    hidden disk (each pick only while the probability, updated for the batch's earlier
+    picks, is still above ``bound``), in the last ``final_batches`` batches of the
+    session's iterations or budget, and in every batch once the expected-area rule alone
+    would stop it. The boundary-seeking acquisitions reduce the probability too, so the
+    rule spends its points where, at the end, they are still needed.
+    """
+
+    min_radius: float = 3e-3
+    bound: float | None = None
+    per_batch: int = 5
+    final_batches: int = 2
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.min_radius, int | float) and not isinstance(self.min_radius, bool)
+                and math.isfinite(self.min_radius) and self.min_radius > 0):
+            raise ConfigError(f"coverage.min_radius must be a positive length in metres; got {self.min_radius!r}")
+        if self.bound is not None and not (isinstance(self.bound, int | float) and 0.0 < self.bound < 1.0):
+            raise ConfigError(f"coverage.bound must be None or a probability in (0, 1); got {self.bound!r}")
+        for name in ("per_batch", "final_batches"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise ConfigError(f"coverage.{name} must be an integer >= 0; got {v!r}")
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     """Everything that defines an adaptive palpation session (JSON-serialisable).
 
@@ -288,8 +330,8 @@ class SessionConfig:
 
     * ``algorithm``: an acquisition name or a schedule, ``"evr:2,misclassification"``
       (:func:`palpate.gpas.acquisition.parse_acquisition`).
-    * ``model``, ``level``, ``stop``: :class:`ModelConfig`, :class:`LevelConfig`,
-      :class:`StopConfig`.
+    * ``model``, ``level``, ``stop``, ``coverage``: :class:`ModelConfig`,
+      :class:`LevelConfig`, :class:`StopConfig`, :class:`CoverageConfig`.
     * ``interior_per_batch``: after the exploration (EVR) stages, the first this many
       points of each batch sample the estimated tumor's interior (the greedy score
       ``sigma * max(mu - h, 0)``) instead of the acquisition, while the plateau level is
@@ -311,6 +353,7 @@ class SessionConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     level: LevelConfig = field(default_factory=LevelConfig)
     stop: StopConfig = field(default_factory=StopConfig)
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
     interior_per_batch: int = 0
     region_needs_support: bool = False
 
@@ -331,7 +374,8 @@ class SessionConfig:
             raise ConfigError(f"initial must be 'random' or 'grid'; got {self.initial!r}")
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)):
             raise ConfigError(f"seed must be an integer; got {self.seed!r}")
-        for name, cls in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig)):
+        for name, cls in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig),
+                          ("coverage", CoverageConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"{name} must be a {cls.__name__}; got {type(getattr(self, name)).__name__}")
         if self.stop.budget is not None and self.stop.budget < self.n_initial:
@@ -370,7 +414,8 @@ class SessionConfig:
             raise ConfigError(f"a session config is a table/object; got {type(d).__name__}")
         out = _from_flat(d) if ("hyper" in d or isinstance(d.get("level"), str)) else dict(d)
         _check_keys("session config", out, cls)
-        for name, sub in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig)):
+        for name, sub in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig),
+                          ("coverage", CoverageConfig)):
             if name in out:
                 part = out[name]
                 if not isinstance(part, Mapping):

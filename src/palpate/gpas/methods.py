@@ -7,6 +7,11 @@ trial by trial (common random numbers).
 =====================  ========================================================================
 name                   what it is
 =====================  ========================================================================
+``adaptive``           the default: ``plateau`` whose model (a linear trend or none; SE or
+                       Matern 5/2) is chosen by evidence after every batch, with the
+                       coverage rule (no stiff disk of 3 mm radius left unseen with
+                       probability above 0.05, :mod:`palpate.gpas.coverage`) and confident
+                       sets over the whole workspace (unexplored tissue is unknown)
 ``ils-ucb``            the thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2 (the baseline)
 ``evr``, ``ucb``       the thesis's other two algorithms
 ``plateau``            data-driven: 2 EVR batches (exploration), then misclassification
@@ -38,9 +43,12 @@ from typing import Any, TypeVar
 from palpate.errors import ConfigError
 from palpate.gp.kernels import KERNELS
 from palpate.gpas.acquisition import parse_acquisition
-from palpate.gpas.config import LevelConfig, ModelConfig, SessionConfig
+from palpate.gpas.config import CoverageConfig, LevelConfig, ModelConfig, SessionConfig
 
-__all__ = ["Method", "Confidence", "METHODS", "get_method", "method_config", "SIMULATOR_LEVEL"]
+__all__ = ["Method", "Confidence", "METHODS", "DEFAULT_METHOD", "get_method", "method_config", "SIMULATOR_LEVEL"]
+
+#: The method every command runs unless told otherwise.
+DEFAULT_METHOD = "adaptive"
 
 #: The known level of the simulated tissue: the midpoint of ``y_min = 0`` and ``y_max = 1``.
 SIMULATOR_LEVEL = 0.5
@@ -98,11 +106,22 @@ _PLATEAU_ILS = SessionConfig(
 )
 _PLATEAU = replace(_PLATEAU_ILS, algorithm="evr:2,misclassification")
 _PLATEAU_CONFIDENCE = Confidence(kernels=("matern32",))
+_ADAPTIVE = replace(
+    _PLATEAU,
+    model=replace(_PLATEAU.model, trend_select=True),
+    stop=replace(_PLATEAU.stop, radius=None),
+    coverage=CoverageConfig(min_radius=3e-3, bound=0.05, per_batch=5, final_batches=2),
+)
+#: Confident sets over the whole workspace: unexplored tissue is unknown, not outside.
+_ADAPTIVE_CONFIDENCE = Confidence(radius=None, kernels=("matern32",))
 
 
 METHODS: Mapping[str, Method] = MappingProxyType({
     m.name: m
     for m in (
+        Method(DEFAULT_METHOD, "the default: plateau level, 2 EVR batches then misclassification probability, "
+               "trend or none and SE or Matern 5/2 by evidence after each batch, coverage of every 3 mm tumor, "
+               "confident sets over the whole workspace", _ADAPTIVE, _ADAPTIVE_CONFIDENCE),
         Method("evr", "thesis: expected variance reduction (pure exploration)", SessionConfig(algorithm="evr")),
         Method("ucb", "thesis: upper confidence bound", SessionConfig(algorithm="ucb")),
         Method("ils-ucb", "thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2", SessionConfig(algorithm="ils-ucb")),

@@ -36,6 +36,8 @@ from palpate.gpas.confidence import (
     posterior_misclassified_area,
 )
 from palpate.gpas.config import SessionConfig
+from palpate.gpas.coverage import coverage_score, hidden_tumor_probability
+from palpate.gpas.evidence import prefer_trend
 from palpate.gpas.levels import LevelRule, PlateauLevel, make_level_rule
 from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
@@ -112,8 +114,10 @@ class Session:
         )
         if cfg.model.kernel_select is not None and not isinstance(self.gp, GaussianProcess):
             raise ConfigError(f"model.kernel_select needs the exact GaussianProcess; the session uses {type(self.gp).__name__}")
-        if cfg.model.trend and not isinstance(self.gp, GaussianProcess):
+        if (cfg.model.trend or cfg.model.trend_select) and not isinstance(self.gp, GaussianProcess):
             raise ConfigError(f"model.trend needs the exact GaussianProcess; the session uses {type(self.gp).__name__}")
+        #: Whether the GP has a linear trend now (``model.trend_select`` may change it).
+        self.trend: bool = cfg.model.trend
         self.acquisition = acquisition or cfg.acquisition()
         self.level_rule: LevelRule = level_rule or make_level_rule(cfg.level)
         self.iteration = 0
@@ -129,6 +133,7 @@ class Session:
         self.stopped: str | None = None
         self._posterior: Posterior | None = None
         self._level: tuple[int, Level] | None = None
+        self._cover_now = False
 
     # --- state ---------------------------------------------------------------------
     @property
@@ -155,6 +160,10 @@ class Session:
                 return
             area = posterior_misclassified_area(self.posterior(), lvl, radius=self.radius_m(stop.radius))
             if area * 1e6 < stop.misclassified_mm2:
+                bound = self.config.coverage.bound
+                if bound is not None and self.hidden_tumor_probability() > bound:
+                    self._cover_now = True  # a tumor could still hide in unexplored tissue: look first
+                    return
                 self.stopped = f"expected misclassified area {area * 1e6:.3f} mm^2 < {stop.misclassified_mm2:g} mm^2"
 
     @property
@@ -169,7 +178,7 @@ class Session:
         ``mu - (H beta - beta_0)`` (the fitted tilt removed, its offset kept).
         """
         if self._posterior is None or self._posterior.version != self.gp.version:
-            self._posterior = Posterior.of(self.gp, self.workspace, trend=self.config.model.trend)
+            self._posterior = Posterior.of(self.gp, self.workspace, trend=self.trend)
         return self._posterior
 
     def mean_for_level(self) -> F64:
@@ -217,6 +226,18 @@ class Session:
         """Boundary error against a known tumor."""
         return evaluate(self.region(), truth, self.workspace)
 
+    def hidden_tumor_probability(self) -> float:
+        """The bound on the probability that a stiff disk of ``coverage.min_radius`` lies
+        outside the estimated region (:func:`palpate.gpas.coverage.hidden_tumor_probability`;
+        1.0 before there is a level)."""
+        try:
+            lvl = self.level_estimate()
+        except NoContrastError:
+            return 1.0
+        post = self.posterior()
+        return hidden_tumor_probability(post.mean, post.sigma, self.workspace, float(lvl.value),
+                                        radius=self.config.coverage.min_radius, level_std=float(lvl.std or 0.0))
+
     def confident_sets(
         self,
         *,
@@ -229,9 +250,13 @@ class Session:
         """Confident sets of the current estimate at ``1 - delta``
         (:func:`palpate.gpas.confidence.posterior_confident_sets`); ``radius`` in (largest)
         lengthscales around the estimated boundary (``None``: the whole grid); a method's
-        defaults are in :attr:`palpate.gpas.methods.Method.confidence`."""
+        defaults are in :attr:`palpate.gpas.methods.Method.confidence`. Over the whole
+        grid (``radius=None``) the margin farther than 2 lengthscales from the estimated
+        boundary is also returned as ``unknown`` (unexplored tissue, neither inside nor
+        outside)."""
         return posterior_confident_sets(self.posterior(), self.level_estimate(), delta=delta, method=method, rng=rng,
-                                        radius=self.radius_m(radius), kernels=kernels)
+                                        radius=self.radius_m(radius), kernels=kernels,
+                                        unknown_beyond=self.radius_m(2.0) if radius is None else None)
 
     # --- ask / tell ------------------------------------------------------------------
     def ask(self, *, start: ArrayLike | None = None) -> Plan:
@@ -268,8 +293,14 @@ class Session:
                 k_in = interior_count(self.config.interior_per_batch, acq, self.level_estimate(),
                                       plateau=isinstance(self.level_rule, PlateauLevel))
             score_fn = None
-            if self.config.model.trend or k_in:
+            if self.trend or k_in:
                 score_fn = batch_score(acq, self.mean_for_level(), self.gp.scale, h, k_in)
+            cov = self.config.coverage
+            if cov.bound is not None and cov.per_batch and lvl is not None and acq.name != "evr" and self._coverage_due():
+                base = score_fn or (lambda mu, sigma, _a=acq, _h=h, _s=self.gp.scale: _a(mu, sigma, level=_h, scale=_s))
+                score_fn = coverage_score(base, self.mean_for_level(), self.workspace, h, radius=cov.min_radius,
+                                          bound=cov.bound, per_batch=cov.per_batch,
+                                          level_std=float(self.level_estimate().std or 0.0))
             batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
             kind = "adaptive" if self.iteration > 0 else "initial"
         tour: Tour = plan_tour(batch.points, start=s)
@@ -282,6 +313,16 @@ class Session:
         if isinstance(self.acquisition, Schedule):
             return self.acquisition.at(max(self.iteration, 1))
         return self.acquisition
+
+    def _coverage_due(self) -> bool:
+        """Whether the next batch may spend points on the coverage rule: one of the last
+        ``coverage.final_batches`` batches (of the iterations or of the budget), or the
+        expected-area rule alone would have stopped the session."""
+        cfg = self.config
+        left = cfg.iterations - self.iteration + 1
+        if cfg.stop.budget is not None:
+            left = min(left, math.ceil((cfg.stop.budget - self.gp.n) / cfg.batch_size))
+        return self._cover_now or left <= cfg.coverage.final_batches
 
     def _level_or_none(self) -> float | None:
         try:
@@ -349,6 +390,8 @@ class Session:
             if pend.batch is not None:
                 self._chosen[pend.batch.indices] = True
             if not remaining:
+                if self.config.model.trend_select and isinstance(self.gp, GaussianProcess):
+                    self._select_trend()
                 if self.config.model.kernel_select is not None and isinstance(self.gp, GaussianProcess):
                     select_kernel(self.gp, self.config.model.kernel_select)
                 self.history.append(
@@ -360,6 +403,7 @@ class Session:
                         "level": pend.plan.level,
                         "n_measurements": self.gp.n,
                         "kernel": getattr(getattr(self.gp, "hyper", None), "kernel", None),
+                        "trend": self.trend,
                     }
                 )
                 self.path_length += pend.plan.tour_length
@@ -374,6 +418,24 @@ class Session:
                     None,
                 )
         self.position = P[-1].copy() if position is None else as_points(position, name="position")[0]
+
+    def _select_trend(self) -> None:
+        """Take the trend or the zero-mean model, whichever the evidence prefers
+        (:func:`palpate.gpas.evidence.prefer_trend`); the GP is rebuilt on the same data
+        when the choice changes."""
+        gp = self.gp
+        assert isinstance(gp, GaussianProcess)
+        if gp.n < 10:
+            return
+        want = prefer_trend(gp, self.workspace.bounds)
+        if want == self.trend:
+            return
+        new = GaussianProcess(gp.hyper, grid=self.workspace.grid, mean="linear" if want else "zero",
+                              bounds=self.workspace.bounds)
+        new.add(gp.X, gp.y)
+        new.version = gp.version + 1
+        self.gp = new
+        self.trend = want
 
     def state(self) -> dict[str, Any]:
         """A JSON-friendly summary of the session's progress."""

@@ -13,7 +13,12 @@ Every shape is built in a given workspace (default: the thesis's 5 x 2.5 cm sear
   (non-convex, smooth);
 * ``small-edge``: a disk of radius 2.5 mm (0.2 cm^2) 1 mm from the workspace's lower-left
   border (small, near an edge);
-* ``two-disks``: two disks of radius 3.5 mm, 14 mm apart (two components).
+* ``two-disks``: two disks of radius 3.5 mm, 14 mm apart (two components);
+* ``rectangle-disk``: the ``rectangle`` and a disk of radius 3 mm 6 mm from the upper-right
+  corner (two components, one of them the smallest size the coverage rule is asked to
+  find);
+* ``horseshoe-disk``: the thesis's horseshoe and a disk of radius 3 mm 6 mm from the
+  lower-right corner.
 
 The physical protocol's phantoms (thesis section 3.5, Table 3.2) are a second, typed
 table, :data:`PHYSICAL_PHANTOMS`: the 1.84 cm^2 disk and the 3.84 cm^2 horseshoe, centred in
@@ -29,6 +34,7 @@ from types import MappingProxyType
 
 import shapely
 from shapely.geometry import Point
+from shapely.geometry.base import BaseGeometry
 
 from palpate.errors import ConfigError
 from palpate.geometry import Shape, Workspace, thesis_workspace
@@ -97,6 +103,21 @@ def _two_disks(ws: Workspace) -> Shape:
     return Shape(g, "two-disks")
 
 
+def _corner_disk(ws: Workspace, corner: str) -> BaseGeometry:
+    x0, y0, x1, y1 = ws.bounds
+    cx = x1 - 6e-3
+    cy = y1 - 6e-3 if corner == "upper" else y0 + 6e-3
+    return Point(cx, cy).buffer(3e-3, quad_segs=128)
+
+
+def _rectangle_disk(ws: Workspace) -> Shape:
+    return Shape(shapely.unary_union([_rectangle(ws).geometry, _corner_disk(ws, "upper")]), "rectangle-disk")
+
+
+def _horseshoe_disk(ws: Workspace) -> Shape:
+    return Shape(shapely.unary_union([thesis_horseshoe(ws).geometry, _corner_disk(ws, "lower")]), "horseshoe-disk")
+
+
 @dataclass(frozen=True)
 class Phantom:
     """A named tumor shape: ``build(workspace)`` places it in a workspace (metres)."""
@@ -117,6 +138,8 @@ PHANTOMS: Mapping[str, Phantom] = MappingProxyType({
         Phantom("kidney", "a 6.5 mm disk with a 4 mm bite", _kidney),
         Phantom("small-edge", "a 2.5 mm disk 1 mm from the lower-left border", _small_edge),
         Phantom("two-disks", "two 3.5 mm disks, 14 mm apart", _two_disks),
+        Phantom("rectangle-disk", "the rectangle and a 3 mm disk near the upper-right corner", _rectangle_disk),
+        Phantom("horseshoe-disk", "the thesis's horseshoe and a 3 mm disk near the lower-right corner", _horseshoe_disk),
     )
 })
 
