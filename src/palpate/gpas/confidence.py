@@ -65,6 +65,8 @@ __all__ = [
     "posterior_confident_sets",
     "posterior_misclassified_area",
     "ConfidenceCalibration",
+    "band_scale_needed",
+    "calibration_of",
 ]
 
 F64 = NDArray[np.float64]
@@ -207,6 +209,10 @@ class ConfidentSets:
         boundary: tissue the data can vouch for neither way (unexplored), reported as
         unknown rather than outside; ``None`` when the sets were restricted to the
         boundary neighbourhood (there it is classified by the estimate).
+    bands:
+        Over the whole grid only (else ``None``): each model's ``(mu, sigma_h, z)``, grid
+        arrays (N,), of which the sets are the intersection; :func:`band_scale_needed`
+        reads them.
     """
 
     inside: BaseGeometry
@@ -219,6 +225,7 @@ class ConfidentSets:
     max_width_mm: float
     margin_area_mm2: float
     unknown: BaseGeometry | None = None
+    bands: tuple[tuple[F64, F64, float], ...] | None = None
 
     def __post_init__(self) -> None:
         _check_delta(self.delta)
@@ -376,16 +383,19 @@ def posterior_confident_sets(
     s_h = float(level.std or 0.0)
     ws = posterior.workspace
 
+    bands: list[tuple[F64, F64, float]] = []
+
     def one(gp: GaussianProcess | Posterior, m: F64, std: F64) -> ConfidentSets:
         mask = None if radius is None else boundary_neighbourhood(m, ws, h, float(radius))
         if method == "pointwise":
             z = float(ndtri(1.0 - delta))
         else:
             z = simultaneous_z(gp, m, h, delta=delta, level_std=s_h, rng=rng, mask=mask)
+        bands.append((np.asarray(m), np.sqrt(np.asarray(std) ** 2 + s_h**2), float(z)))
         return confident_sets(m, std, ws, h, z=z, delta=delta, level_std=s_h, method=method, mask=mask)
 
     if method == "pointwise" and not kernels:
-        return _with_unknown(one(posterior, mu, posterior.sigma), mu, ws, h, radius, unknown_beyond)
+        return _with_unknown(one(posterior, mu, posterior.sigma), mu, ws, h, radius, unknown_beyond, bands)
     if not posterior.exact:
         raise ConfigError("confident sets (simultaneous, or under several kernels) need the exact GaussianProcess")
     out = [one(posterior, mu, posterior.sigma)]
@@ -395,17 +405,46 @@ def posterior_confident_sets(
         g, mk = _refit(posterior, k)
         out.append(one(g, mk, g.grid_std))
     sets = out[0] if len(out) == 1 else intersect_confident_sets(out, mu, ws, h)
-    return _with_unknown(sets, mu, ws, h, radius, unknown_beyond)
+    return _with_unknown(sets, mu, ws, h, radius, unknown_beyond, bands)
 
 
 def _with_unknown(sets: ConfidentSets, mu: F64, workspace: Workspace, level: float, radius: float | None,
-                  beyond: float | None) -> ConfidentSets:
-    """``sets`` with ``unknown``: its margin farther than ``beyond`` metres from ``{mu = level}``."""
-    if radius is not None or beyond is None:
+                  beyond: float | None, bands: Sequence[tuple[F64, F64, float]]) -> ConfidentSets:
+    """``sets`` with ``unknown`` (its margin farther than ``beyond`` metres from
+    ``{mu = level}``) and ``bands``, over the whole grid."""
+    if radius is not None:
+        return sets
+    sets = replace(sets, bands=tuple(bands))
+    if beyond is None:
         return sets
     lines = isolines(mu, workspace, level)
     unknown = sets.margin if lines.is_empty else sets.margin.difference(lines.buffer(float(beyond)))
     return replace(sets, unknown=unknown)
+
+
+def band_scale_needed(sets: ConfidentSets, level: float, truth: ArrayLike) -> float:
+    """The smallest factor ``c >= 0`` on every model's band ``z sigma_h`` with which the
+    grid points of ``sets`` would all be classified right: no point of the tumor in the
+    outside set, no healthy point in the inside set (``truth`` (N,) True inside the tumor).
+
+    The calibration of the confident sets by simulation: over many simulated trials, the
+    sets are right at ``1 - delta`` when the ``1 - delta`` quantile of this factor is at
+    most 1 (:func:`calibration_of`). Needs the sets over the whole grid (``bands``).
+    """
+    if sets.bands is None:
+        raise ConfigError("band_scale_needed needs confident sets over the whole grid (radius=None)")
+    t = np.asarray(truth, dtype=bool)
+    r_out = np.full(t.shape, np.inf)
+    r_in = np.full(t.shape, np.inf)
+    for m, sh, z in sets.bands:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = (level - m) / (z * sh)
+        d = np.where(np.isnan(d), 0.0, d)
+        r_out = np.minimum(r_out, d)
+        r_in = np.minimum(r_in, -d)
+    c_out = float(r_out[t].max()) if t.any() else 0.0
+    c_in = float(r_in[~t].max()) if (~t).any() else 0.0
+    return max(0.0, c_out, c_in)
 
 
 @dataclass(frozen=True)
@@ -429,3 +468,17 @@ class ConfidenceCalibration:
     def coverage(self) -> float:
         """Fraction of trials with both sets right."""
         return self.both_ok / self.n if self.n else math.nan
+
+
+def calibration_of(results: Sequence[tuple[bool, bool]], scales: Sequence[float] | None = None, *,
+                   delta: float = 0.05) -> tuple[ConfidenceCalibration, float | None]:
+    """The calibration of a simulation: ``results`` holds each trial's ``(inside_ok,
+    outside_ok)``; ``scales`` each trial's :func:`band_scale_needed`. Returns the counts
+    and the ``1 - delta`` quantile of the scales (``None`` without them): the factor the
+    band would need for the sets to be right in ``1 - delta`` of these trials (at most 1:
+    the band is wide enough)."""
+    _check_delta(delta)
+    cal = ConfidenceCalibration(len(results), sum(bool(a) for a, _ in results), sum(bool(b) for _, b in results),
+                                sum(bool(a and b) for a, b in results))
+    q = None if not scales else float(np.quantile(np.asarray(scales, dtype=np.float64), 1.0 - delta))
+    return cal, q

@@ -195,6 +195,10 @@ class ModelConfig:
     ``trend_select``: after every completed batch the session takes the trend model or
     the zero-mean model, whichever the evidence prefers (:mod:`palpate.gpas.evidence`;
     ``trend`` is then only the starting model; exact GP only).
+
+    ``lengthscale_select``: candidate lengthscales (metres), chosen with the kernel (among
+    ``kernel_select``, or the kernel alone) by the largest log marginal likelihood after
+    every completed batch (:func:`palpate.gpas.evidence.select_hyperparameters`).
     """
 
     kernel: str = "matern32"
@@ -206,12 +210,21 @@ class ModelConfig:
     kernel_select: tuple[str, ...] | None = None
     fit_hyperparameters: bool = False
     trend_select: bool = False
+    lengthscale_select: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.lengthscale, list):
             object.__setattr__(self, "lengthscale", tuple(self.lengthscale))
         if isinstance(self.kernel_select, list):
             object.__setattr__(self, "kernel_select", tuple(self.kernel_select))
+        if isinstance(self.lengthscale_select, list):
+            object.__setattr__(self, "lengthscale_select", tuple(self.lengthscale_select))
+        if self.lengthscale_select is not None and not (
+                isinstance(self.lengthscale_select, tuple) and self.lengthscale_select
+                and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+                        for v in self.lengthscale_select)):
+            raise ConfigError(f"model.lengthscale_select must be None or positive lengths in metres; "
+                              f"got {self.lengthscale_select!r}")
         self.hyper()  # validates kernel, lengthscale, signal_std and noise_std
         if self.mean not in ("zero", "constant", "baseline", "linear"):
             raise ConfigError(f"model.mean must be zero, constant, baseline or linear; got {self.mean!r}")
@@ -301,12 +314,17 @@ class CoverageConfig:
     session's iterations or budget, and in every batch once the expected-area rule alone
     would stop it. The boundary-seeking acquisitions reduce the probability too, so the
     rule spends its points where, at the end, they are still needed.
+    ``extra_batches``: when the iterations end with the probability above ``bound``, up
+    to this many more batches of coverage picks only, each as small as the bound allows
+    (the budget the rule needs beyond the protocol's, reported by the session's history
+    as batches of kind ``"coverage"``).
     """
 
     min_radius: float = 3e-3
     bound: float | None = None
     per_batch: int = 5
     final_batches: int = 2
+    extra_batches: int = 0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.min_radius, int | float) and not isinstance(self.min_radius, bool)
@@ -314,7 +332,7 @@ class CoverageConfig:
             raise ConfigError(f"coverage.min_radius must be a positive length in metres; got {self.min_radius!r}")
         if self.bound is not None and not (isinstance(self.bound, int | float) and 0.0 < self.bound < 1.0):
             raise ConfigError(f"coverage.bound must be None or a probability in (0, 1); got {self.bound!r}")
-        for name in ("per_batch", "final_batches"):
+        for name in ("per_batch", "final_batches", "extra_batches"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise ConfigError(f"coverage.{name} must be an integer >= 0; got {v!r}")

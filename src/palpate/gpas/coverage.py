@@ -22,6 +22,8 @@ every such disk to pull sigma down somewhere in it drives it below a bound.
 * :func:`coverage_score`: a batch score that spends the first picks of a batch on the
   centre of the most probable hidden disk (recomputed after each pick, with the
   variance-only update of the batch), while the probability is above the bound.
+* :func:`coverage_batch`: a batch of such picks only, as many as the bound needs (the
+  extra batches of a session whose iterations ended with the bound not met).
 * :func:`region_summary`: the components of a reported region, with their areas.
 """
 
@@ -39,6 +41,8 @@ from shapely.geometry.base import BaseGeometry
 
 from palpate.errors import ConfigError
 from palpate.geometry import Workspace
+from palpate.gp.protocol import GridModel
+from palpate.gpas.planning import Batch, safe_argmax
 
 __all__ = [
     "square_half_cells",
@@ -46,6 +50,7 @@ __all__ = [
     "hidden_tumor_map",
     "hidden_tumor_probability",
     "coverage_score",
+    "coverage_batch",
     "RegionSummary",
     "region_summary",
 ]
@@ -132,6 +137,31 @@ def coverage_score(base: Callable[[F64, F64], F64], mean: F64, workspace: Worksp
         return base(mu, sigma)
 
     return score
+
+
+def coverage_batch(gp: GridModel, mean: F64, workspace: Workspace, level: float, *, radius: float, bound: float,
+                   size: int, allowed: NDArray[np.bool_], level_std: float = 0.0) -> Batch | None:
+    """Up to ``size`` picks, each the centre of the most probable hidden disk under the
+    variance-only update of the picks before it, until the probability is at most
+    ``bound``; ``None`` when it already is. ``mean`` (N,) is the level mean."""
+    if gp.grid is None:
+        raise ConfigError("coverage_batch needs a GP with a candidate grid")
+    fantasy = gp.fantasy()
+    mask = allowed.copy()
+    chosen: list[int] = []
+    for _ in range(size):
+        q, ok = hidden_tumor_map(mean, np.sqrt(fantasy.variance), workspace, level, radius=radius, level_std=level_std)
+        ok &= mask
+        if not ok.any() or float(q[ok].max()) <= bound:
+            break
+        i = safe_argmax(np.where(ok, q, -np.inf))
+        chosen.append(i)
+        mask[i] = False
+        fantasy.add(gp.grid[i])
+    if not chosen:
+        return None
+    idx = np.asarray(chosen, dtype=np.intp)
+    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=fantasy)
 
 
 @dataclass(frozen=True)

@@ -14,11 +14,17 @@ three extra parameters then pay their Occam factor, which the GP's own marginal 
 :func:`prefer_trend` says whether it exceeds a margin (``TREND_MARGIN`` nats by default:
 "strong" evidence on Jeffreys' scale, so that a session without a bias keeps the simpler
 model).
+
+:func:`select_hyperparameters` chooses the kernel and the lengthscale among candidates by
+the GP's marginal likelihood (the mean model fixed, so the profiled likelihood compares
+like with like).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,7 +32,7 @@ from numpy.typing import NDArray
 from palpate.errors import NumericalFailure
 from palpate.gp.model import GaussianProcess, GPHyperparameters
 
-__all__ = ["TREND_MARGIN", "TREND_PRIOR_STD", "trend_log_bayes_factor", "prefer_trend"]
+__all__ = ["TREND_MARGIN", "TREND_PRIOR_STD", "trend_log_bayes_factor", "prefer_trend", "select_hyperparameters"]
 
 F64 = NDArray[np.float64]
 
@@ -77,3 +83,27 @@ def prefer_trend(gp: GaussianProcess, bounds: tuple[float, float, float, float],
     """Whether the trend model's evidence beats the zero-mean model's by ``margin`` nats on
     ``gp``'s data (its current kernel and hyperparameters)."""
     return trend_log_bayes_factor(gp.X, gp.y, gp.hyper, bounds) > margin
+
+
+def select_hyperparameters(gp: GaussianProcess, kernels: Sequence[str] | None,
+                           lengthscales: Sequence[float] | None) -> None:
+    """Switch ``gp`` to the (kernel, lengthscale) pair of largest log marginal likelihood
+    among ``kernels`` x ``lengthscales`` (``None``: the current one; signal and noise
+    unchanged); nothing with fewer than 10 measurements."""
+    if gp.n < 10:
+        return
+    hp = gp.hyper
+    ks = list(kernels) if kernels else [hp.kernel]
+    ls = list(lengthscales) if lengthscales else [hp.lengthscale]
+    best: tuple[float, GPHyperparameters] | None = None
+    for k in ks:
+        for lsc in ls:
+            cand = replace(hp, kernel=k, lengthscale=lsc)
+            try:
+                v = gp.log_marginal_likelihood(cand)
+            except (NumericalFailure, np.linalg.LinAlgError):
+                continue
+            if math.isfinite(v) and (best is None or v > best[0]):
+                best = (v, cand)
+    if best is not None and best[1] != hp:
+        gp.set_hyperparameters(best[1])

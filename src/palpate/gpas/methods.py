@@ -110,7 +110,7 @@ _ADAPTIVE = replace(
     _PLATEAU,
     model=replace(_PLATEAU.model, trend_select=True),
     stop=replace(_PLATEAU.stop, radius=None),
-    coverage=CoverageConfig(min_radius=3e-3, bound=0.05, per_batch=5, final_batches=2),
+    coverage=CoverageConfig(min_radius=3e-3, bound=0.05, per_batch=5, final_batches=0, extra_batches=2),
 )
 #: Confident sets over the whole workspace: unexplored tissue is unknown, not outside.
 _ADAPTIVE_CONFIDENCE = Confidence(radius=None, kernels=("matern32",))

@@ -36,8 +36,8 @@ from palpate.gpas.confidence import (
     posterior_misclassified_area,
 )
 from palpate.gpas.config import SessionConfig
-from palpate.gpas.coverage import coverage_score, hidden_tumor_probability
-from palpate.gpas.evidence import prefer_trend
+from palpate.gpas.coverage import coverage_batch, coverage_score, hidden_tumor_probability
+from palpate.gpas.evidence import prefer_trend, select_hyperparameters
 from palpate.gpas.levels import LevelRule, PlateauLevel, make_level_rule
 from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
@@ -134,6 +134,7 @@ class Session:
         self._posterior: Posterior | None = None
         self._level: tuple[int, Level] | None = None
         self._cover_now = False
+        self._hidden: tuple[int, float] | None = None
 
     # --- state ---------------------------------------------------------------------
     @property
@@ -145,9 +146,24 @@ class Session:
         """True once the initial design and ``config.iterations`` batches were told, or a
         stopping rule (``stop.budget``, ``stop.misclassified_mm2``) fired; ``stopped`` then
         says why."""
-        if self.iteration > self.config.iterations:
+        if self.stopped is not None:
             return True
-        return self.stopped is not None
+        if self.iteration > self.config.iterations:
+            return not self._coverage_extends()
+        return False
+
+    def _coverage_extends(self) -> bool:
+        """Whether an extra batch of coverage picks follows the last iteration
+        (``coverage.extra_batches`` not used up, the hidden-tumor probability above
+        ``coverage.bound``)."""
+        cov = self.config.coverage
+        if cov.bound is None or self.iteration > self.config.iterations + cov.extra_batches:
+            return False
+        if self._pending is not None:
+            return True
+        if self._hidden is None or self._hidden[0] != self.gp.version:
+            self._hidden = (self.gp.version, self.hidden_tumor_probability())
+        return self._hidden[1] > cov.bound
 
     def _check_stop(self) -> None:
         stop = self.config.stop
@@ -271,7 +287,19 @@ class Session:
         s = self.position if start is None else as_points(start, name="start")[0]
         batch: Batch | None
         lvl: float | None = None
-        if self.iteration == 0 and self.gp.n == 0:
+        extra = None
+        if self.iteration > self.config.iterations and (lvl0 := self._level_or_none()) is not None:
+            cov = self.config.coverage
+            assert cov.bound is not None
+            size = self.config.batch_size
+            if self.config.stop.budget is not None:
+                size = min(size, self.config.stop.budget - self.gp.n)
+            extra = coverage_batch(self.gp, self.mean_for_level(), self.workspace, lvl0, radius=cov.min_radius,
+                                   bound=cov.bound, size=size, allowed=~self._chosen,
+                                   level_std=float(self.level_estimate().std or 0.0))
+        if extra is not None:
+            batch, kind, lvl = extra, "coverage", self._level_or_none()
+        elif self.iteration == 0 and self.gp.n == 0:
             pts, idx = self._initial_design()
             batch = Batch(points=pts, indices=idx, fantasy=None)
             kind = "initial"
@@ -392,8 +420,11 @@ class Session:
             if not remaining:
                 if self.config.model.trend_select and isinstance(self.gp, GaussianProcess):
                     self._select_trend()
-                if self.config.model.kernel_select is not None and isinstance(self.gp, GaussianProcess):
-                    select_kernel(self.gp, self.config.model.kernel_select)
+                mc = self.config.model
+                if mc.lengthscale_select is not None and isinstance(self.gp, GaussianProcess):
+                    select_hyperparameters(self.gp, mc.kernel_select, mc.lengthscale_select)
+                elif mc.kernel_select is not None and isinstance(self.gp, GaussianProcess):
+                    select_kernel(self.gp, mc.kernel_select)
                 self.history.append(
                     {
                         "iteration": pend.plan.iteration,
