@@ -33,13 +33,19 @@ def test_simulate_json_with_a_wkt_tumor(runner, tmp_path):
     r = runner.invoke(main, ["simulate", "--tumor", str(wkt), "--width", "50", "--height", "25", "--iterations", "3", "--json"])
     assert r.exit_code == 0, r.output
     out = json.loads(r.output)
-    assert out["n_measurements"] == 35 and out["metrics"]["true_area_mm2"] == pytest.approx(120.0)
+    # the default method adds coverage batches while a 3 mm tumor could still hide (at most 2 x 10)
+    extra = out["n_measurements"] - 35
+    assert 0 <= extra <= 20 and out["history"][-1]["n_measurements"] == out["n_measurements"]
+    assert out["metrics"]["true_area_mm2"] == pytest.approx(120.0)
+    assert out["regions"]["count"] >= 1 and len(out["regions"]["areas_mm2"]) == out["regions"]["count"]
+    assert out["hidden_tumor"]["min_radius_mm"] == 3.0 and 0.0 <= out["hidden_tumor"]["probability"] <= 1.0
+    assert out["hidden_tumor"]["probability"] <= 0.05 or out["n_measurements"] == 55
 
 
 def test_simulate_with_the_real_phantom_mask(runner, recordings):
     r = runner.invoke(main, ["simulate", "--tumor", str(recordings / "horseshoe_ground_truth.png"), "--iterations", "2", "--json"])
     assert r.exit_code == 0, r.output
-    assert json.loads(r.output)["n_measurements"] == 25
+    assert 25 <= json.loads(r.output)["n_measurements"] <= 45  # 25, plus coverage batches
 
 
 @pytest.mark.parametrize(

@@ -16,7 +16,8 @@ from palpate.gpas.methods import METHODS, SIMULATOR_LEVEL, get_method, method_co
 
 
 def test_the_presets() -> None:
-    assert set(METHODS) == {"evr", "ucb", "ils-ucb", "plateau", "plateau-trend", "known-level", "plateau-ils-ucb"}
+    assert set(METHODS) == {"adaptive", "evr", "ucb", "ils-ucb", "plateau", "plateau-trend", "known-level",
+                            "plateau-ils-ucb"}
     with pytest.raises(ConfigError, match="unknown method"):
         get_method("magic")
 

@@ -359,6 +359,7 @@ def posterior_confident_sets(
     radius: float | None = None,
     kernels: Sequence[str] | None = None,
     unknown_beyond: float | None = None,
+    max_points: int = 1500,
 ) -> ConfidentSets:
     """Confident sets of ``posterior``'s estimate at ``level``, at ``1 - delta``.
 
@@ -374,6 +375,7 @@ def posterior_confident_sets(
 
     ``unknown_beyond`` (metres; with ``radius=None`` only): the margin farther than this
     from the estimated boundary is also returned as ``unknown`` (:class:`ConfidentSets`).
+    ``max_points``: the most grid points that get joint draws (:func:`simultaneous_z`).
     """
     _check_delta(delta)
     if method not in ("simultaneous", "pointwise"):
@@ -390,7 +392,7 @@ def posterior_confident_sets(
         if method == "pointwise":
             z = float(ndtri(1.0 - delta))
         else:
-            z = simultaneous_z(gp, m, h, delta=delta, level_std=s_h, rng=rng, mask=mask)
+            z = simultaneous_z(gp, m, h, delta=delta, level_std=s_h, rng=rng, mask=mask, max_points=max_points)
         bands.append((np.asarray(m), np.sqrt(np.asarray(std) ** 2 + s_h**2), float(z)))
         return confident_sets(m, std, ws, h, z=z, delta=delta, level_std=s_h, method=method, mask=mask)
 

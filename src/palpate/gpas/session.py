@@ -43,7 +43,10 @@ from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
 from palpate.gpas.snapshot import Level, Posterior
 
-__all__ = ["Session", "Plan"]
+__all__ = ["Session", "Plan", "WHOLE_GRID_POINTS"]
+
+#: Grid points with joint posterior draws for confident sets over the whole workspace.
+WHOLE_GRID_POINTS = 600
 
 F64 = NDArray[np.float64]
 
@@ -269,10 +272,12 @@ class Session:
         defaults are in :attr:`palpate.gpas.methods.Method.confidence`. Over the whole
         grid (``radius=None``) the margin farther than 2 lengthscales from the estimated
         boundary is also returned as ``unknown`` (unexplored tissue, neither inside nor
-        outside)."""
+        outside), and the band's joint draws take :data:`WHOLE_GRID_POINTS` grid points
+        (the most ambiguous half, then a stride over the rest)."""
         return posterior_confident_sets(self.posterior(), self.level_estimate(), delta=delta, method=method, rng=rng,
                                         radius=self.radius_m(radius), kernels=kernels,
-                                        unknown_beyond=self.radius_m(2.0) if radius is None else None)
+                                        unknown_beyond=self.radius_m(2.0) if radius is None else None,
+                                        max_points=WHOLE_GRID_POINTS if radius is None else 1500)
 
     # --- ask / tell ------------------------------------------------------------------
     def ask(self, *, start: ArrayLike | None = None) -> Plan:
