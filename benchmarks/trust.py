@@ -76,12 +76,25 @@ def main() -> None:
     tumors = tuple(args.tumor or DEFAULT_TUMORS)
     noises = tuple(args.noise or DEFAULT_NOISES)
     cells = [(t, n) for t in tumors for n in noises]
-    jobs = [(ci, k) for ci in range(len(cells)) for k in range(args.trials)]
+    jobs = [(ci, k) for k in range(args.trials) for ci in range(len(cells))]  # every cell early in a partial run
 
     def seed(ci: int, k: int) -> int:
         return int(np.random.SeedSequence([args.seed, ci, k]).generate_state(1)[0])
 
-    res = Parallel(n_jobs=args.jobs)(delayed(one_trial)(args.method, *cells[ci], seed(ci, k), tuple(args.set)) for ci, k in jobs)
+    res = []
+    fh = open(args.csv, "w", newline="") if args.csv else None  # noqa: SIM115 - streamed as trials finish
+    writer = None
+    for r in Parallel(n_jobs=args.jobs, return_as="generator")(
+            delayed(one_trial)(args.method, *cells[ci], seed(ci, k), tuple(args.set)) for ci, k in jobs):
+        res.append(r)
+        if fh is not None:
+            if writer is None:
+                writer = csv.DictWriter(fh, fieldnames=list(r))
+                writer.writeheader()
+            writer.writerow(r)
+            fh.flush()
+    if fh is not None:
+        fh.close()
     sets = f" with {', '.join(args.set)}" if args.set else ""
     print(f"{args.method}{sets}, {args.trials} trials per cell, base seed {args.seed}\n")
     print("| tumor | noise | error % (mean) | all components found | regions (mean) | hidden-tumor prob. (max) "
@@ -104,11 +117,6 @@ def main() -> None:
         print(f"calibration: the 95 % quantile over {len(scales)} trials of the factor the band z sigma_h needs for "
               f"the grid to be classified right is {q:.3f} (at most 1: the band is wide enough); "
               f"z mean {np.mean([r['z'] for r in res]):.2f}")
-    if args.csv:
-        with open(args.csv, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(res[0]))
-            w.writeheader()
-            w.writerows(res)
 
 
 if __name__ == "__main__":

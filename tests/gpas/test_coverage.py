@@ -186,3 +186,23 @@ def test_level_of_snapshot_is_used() -> None:
     wide = hidden_tumor_probability(gp.grid_mean, gp.grid_std, ws, lv.value, radius=3e-3, level_std=float(lv.std or 0))
     narrow = hidden_tumor_probability(gp.grid_mean, gp.grid_std, ws, lv.value, radius=3e-3)
     assert wide > narrow
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("tumor", ["two-disks", "rectangle-disk"])
+def test_the_default_method_finds_both_components(tumor: str) -> None:
+    """5 trials at 1 % noise (docs/methods.md has the 20-trial figures and their command):
+    both components found, the hidden-tumor bound met, and the confident sets right."""
+    from palpate.experiments.trial import TrialSpec, simulate
+
+    found = right = 0
+    for seed in range(5):
+        sim = simulate(TrialSpec.for_method(DEFAULT_METHOD, tumor=tumor, noise=0.01, seed=100 + seed))
+        s = sim.session
+        est = s.region()
+        parts = list(sim.truth.geometry.geoms)
+        found += all(est.intersection(p).area >= 0.5 * p.area for p in parts)
+        assert s.hidden_tumor_probability() <= 0.05 or s.n_measurements == 125
+        inside_ok, outside_ok, _, _ = s.confident_sets(radius=None, kernels=("matern32",), rng=seed).check(sim.truth)
+        right += inside_ok and outside_ok
+    assert found >= 4 and right >= 4
