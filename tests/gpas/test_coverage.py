@@ -202,7 +202,32 @@ def test_the_default_method_finds_both_components(tumor: str) -> None:
         est = s.region()
         parts = list(sim.truth.geometry.geoms)
         found += all(est.intersection(p).area >= 0.5 * p.area for p in parts)
-        assert s.hidden_tumor_probability() <= 0.05 or s.n_measurements == 125
+        extra = [h for h in s.history if h["kind"] == "coverage"]
+        assert s.hidden_tumor_probability() <= 0.05 or len(extra) == 2
+        assert s.n_measurements == 105 + sum(h["n_planned"] for h in extra)
         inside_ok, outside_ok, _, _ = s.confident_sets(radius=None, kernels=("matern32",), rng=seed).check(sim.truth)
         right += inside_ok and outside_ok
     assert found >= 4 and right >= 4
+
+
+def test_coverage_batches_follow_the_iterations_until_the_bound_is_met() -> None:
+    """Too few iterations to cover the workspace: extra batches of kind ``coverage`` follow,
+    each at most a batch, at most ``extra_batches`` of them, and each lowers the bound."""
+    ws = thesis_workspace().with_grid(50, 25)
+    cfg = apply_overrides(method_config(DEFAULT_METHOD), ["iterations=1", "batch_size=8", "n_initial=5",
+                                                           "coverage.extra_batches=3"])
+    tissue = SigmoidTissue(phantom("disk", ws), ws, noise=0.01)
+    s = Session(ws, cfg)
+    rng = np.random.default_rng(0)
+    hidden = []
+    while not s.done:
+        p = s.ask()
+        s.tell(p.points, tissue.measure(p.points, rng))
+        hidden.append(s.hidden_tumor_probability())
+    kinds = [h["kind"] for h in s.history]
+    assert kinds[:2] == ["initial", "adaptive"] and 1 <= kinds.count("coverage") <= 3
+    assert all(h["n_planned"] <= 8 for h in s.history)
+    assert hidden[-1] < hidden[1]
+    assert hidden[-1] <= 0.05 or kinds.count("coverage") == 3
+    with pytest.raises(ConfigError, match="complete"):
+        s.ask()
