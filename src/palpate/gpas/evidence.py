@@ -13,7 +13,10 @@ three extra parameters then pay their Occam factor, which the GP's own marginal 
 :func:`trend_log_bayes_factor` is ``log p(y | trend) - log p(y | zero)``;
 :func:`prefer_trend` says whether it exceeds a margin (``TREND_MARGIN`` nats by default:
 "strong" evidence on Jeffreys' scale, so that a session without a bias keeps the simpler
-model).
+model). Once taken, the trend is kept until the evidence favours the zero-mean model
+(``TREND_KEEP`` nats): a GP of a few mm lengthscale can also follow a ramp across the
+workspace, so the factor for a bias as large as the signal hovers near the margin, and a
+choice that flips between batches moves the level each time.
 
 :func:`select_hyperparameters` chooses the kernel and the lengthscale among candidates by
 the GP's marginal likelihood (the mean model fixed, so the profiled likelihood compares
@@ -32,12 +35,14 @@ from numpy.typing import NDArray
 from palpate.errors import NumericalFailure
 from palpate.gp.model import GaussianProcess, GPHyperparameters
 
-__all__ = ["TREND_MARGIN", "TREND_PRIOR_STD", "trend_log_bayes_factor", "prefer_trend", "select_hyperparameters"]
+__all__ = ["TREND_MARGIN", "TREND_KEEP", "TREND_PRIOR_STD", "trend_log_bayes_factor", "prefer_trend", "select_hyperparameters"]
 
 F64 = NDArray[np.float64]
 
 #: Log Bayes factor, nats, above which the trend model is preferred.
 TREND_MARGIN = 3.0
+#: Log Bayes factor, nats, below which a trend already chosen is dropped.
+TREND_KEEP = 0.0
 #: Prior std of the trend's intercept and of its slope across the workspace, in units of
 #: the observed range.
 TREND_PRIOR_STD = 1.0
@@ -79,10 +84,12 @@ def trend_log_bayes_factor(X: F64, y: F64, hyper: GPHyperparameters, bounds: tup
         return 0.0
 
 
-def prefer_trend(gp: GaussianProcess, bounds: tuple[float, float, float, float], *, margin: float = TREND_MARGIN) -> bool:
-    """Whether the trend model's evidence beats the zero-mean model's by ``margin`` nats on
-    ``gp``'s data (its current kernel and hyperparameters)."""
-    return trend_log_bayes_factor(gp.X, gp.y, gp.hyper, bounds) > margin
+def prefer_trend(gp: GaussianProcess, bounds: tuple[float, float, float, float], *, current: bool = False,
+                 margin: float = TREND_MARGIN, keep: float = TREND_KEEP) -> bool:
+    """Whether to use the trend model on ``gp``'s data (its current kernel and
+    hyperparameters): its log Bayes factor above ``margin`` nats, or above ``keep`` when the
+    trend is the ``current`` model."""
+    return trend_log_bayes_factor(gp.X, gp.y, gp.hyper, bounds) > (keep if current else margin)
 
 
 def select_hyperparameters(gp: GaussianProcess, kernels: Sequence[str] | None,

@@ -463,7 +463,7 @@ class Session:
         assert isinstance(gp, GaussianProcess)
         if gp.n < 10:
             return
-        want = prefer_trend(gp, self.workspace.bounds)
+        want = prefer_trend(gp, self.workspace.bounds, current=self.trend)
         if want == self.trend:
             return
         new = GaussianProcess(gp.hyper, grid=self.workspace.grid, mean="linear" if want else "zero",
