@@ -28,7 +28,8 @@ def test_simulate_the_example_tumor():
                                   "--iterations", "2", "--json"])
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
-    assert out["n_measurements"] == 25 and 0 < out["metrics"]["true_area_mm2"] < 50 * 25
+    # 25, then the coverage batches of the default method (at most 2 x 10)
+    assert 25 <= out["n_measurements"] <= 45 and 0 < out["metrics"]["true_area_mm2"] < 50 * 25
 
 
 def test_sweep_the_example_config(tmp_path):

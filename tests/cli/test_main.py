@@ -39,7 +39,9 @@ def test_simulate_json_with_a_wkt_tumor(runner, tmp_path):
     assert out["metrics"]["true_area_mm2"] == pytest.approx(120.0)
     assert out["regions"]["count"] >= 1 and len(out["regions"]["areas_mm2"]) == out["regions"]["count"]
     assert out["hidden_tumor"]["min_radius_mm"] == 3.0 and 0.0 <= out["hidden_tumor"]["probability"] <= 1.0
-    assert out["hidden_tumor"]["probability"] <= 0.05 or out["n_measurements"] == 55
+    coverage_batches = len(out["history"]) - 4  # after the initial design and 3 iterations
+    assert 0 <= coverage_batches <= 2 and (coverage_batches == 0) == (extra == 0)
+    assert out["hidden_tumor"]["probability"] <= 0.05 or coverage_batches == 2
 
 
 def test_simulate_with_the_real_phantom_mask(runner, recordings):
