@@ -231,3 +231,23 @@ def test_coverage_batches_follow_the_iterations_until_the_bound_is_met() -> None
     assert hidden[-1] <= 0.05 or kinds.count("coverage") == 3
     with pytest.raises(ConfigError, match="complete"):
         s.ask()
+
+
+def test_coverage_picks_inside_the_last_batches() -> None:
+    """``final_batches``: the last batch spends up to ``per_batch`` picks on hidden disks, so
+    it ends with a lower hidden-tumor probability than the same session without them."""
+    ws = thesis_workspace().with_grid(50, 25)
+    out = []
+    for per_batch in (0, 4):
+        cfg = apply_overrides(method_config(DEFAULT_METHOD), [
+            "iterations=3", "batch_size=6", f"coverage.per_batch={per_batch}", "coverage.final_batches=1",
+            "coverage.extra_batches=0"])
+        tissue = SigmoidTissue(phantom("disk", ws), ws, noise=0.01)
+        s = Session(ws, cfg)
+        rng = np.random.default_rng(4)
+        while not s.done:
+            p = s.ask()
+            s.tell(p.points, tissue.measure(p.points, rng))
+        assert s.n_measurements == 5 + 3 * 6
+        out.append(s.hidden_tumor_probability())
+    assert out[1] < out[0]

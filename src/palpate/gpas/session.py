@@ -330,7 +330,7 @@ class Session:
                 score_fn = batch_score(acq, self.mean_for_level(), self.gp.scale, h, k_in)
             cov = self.config.coverage
             if cov.bound is not None and cov.per_batch and lvl is not None and acq.name != "evr" and self._coverage_due():
-                base = score_fn or (lambda mu, sigma, _a=acq, _h=h, _s=self.gp.scale: _a(mu, sigma, level=_h, scale=_s))
+                base = score_fn or batch_score(acq, self.mean_for_level(), self.gp.scale, h, 0)
                 score_fn = coverage_score(base, self.mean_for_level(), self.workspace, h, radius=cov.min_radius,
                                           bound=cov.bound, per_batch=cov.per_batch,
                                           level_std=float(self.level_estimate().std or 0.0))
