@@ -36,12 +36,17 @@ from palpate.gpas.confidence import (
     posterior_misclassified_area,
 )
 from palpate.gpas.config import SessionConfig
+from palpate.gpas.coverage import coverage_batch, coverage_score, hidden_tumor_probability
+from palpate.gpas.evidence import prefer_trend, select_hyperparameters
 from palpate.gpas.levels import LevelRule, PlateauLevel, make_level_rule
 from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
 from palpate.gpas.snapshot import Level, Posterior
 
-__all__ = ["Session", "Plan"]
+__all__ = ["Session", "Plan", "WHOLE_GRID_POINTS"]
+
+#: Grid points with joint posterior draws for confident sets over the whole workspace.
+WHOLE_GRID_POINTS = 600
 
 F64 = NDArray[np.float64]
 
@@ -112,8 +117,10 @@ class Session:
         )
         if cfg.model.kernel_select is not None and not isinstance(self.gp, GaussianProcess):
             raise ConfigError(f"model.kernel_select needs the exact GaussianProcess; the session uses {type(self.gp).__name__}")
-        if cfg.model.trend and not isinstance(self.gp, GaussianProcess):
+        if (cfg.model.trend or cfg.model.trend_select) and not isinstance(self.gp, GaussianProcess):
             raise ConfigError(f"model.trend needs the exact GaussianProcess; the session uses {type(self.gp).__name__}")
+        #: Whether the GP has a linear trend now (``model.trend_select`` may change it).
+        self.trend: bool = cfg.model.trend
         self.acquisition = acquisition or cfg.acquisition()
         self.level_rule: LevelRule = level_rule or make_level_rule(cfg.level)
         self.iteration = 0
@@ -129,6 +136,8 @@ class Session:
         self.stopped: str | None = None
         self._posterior: Posterior | None = None
         self._level: tuple[int, Level] | None = None
+        self._cover_now = False
+        self._hidden: tuple[int, float] | None = None
 
     # --- state ---------------------------------------------------------------------
     @property
@@ -140,9 +149,24 @@ class Session:
         """True once the initial design and ``config.iterations`` batches were told, or a
         stopping rule (``stop.budget``, ``stop.misclassified_mm2``) fired; ``stopped`` then
         says why."""
-        if self.iteration > self.config.iterations:
+        if self.stopped is not None:
             return True
-        return self.stopped is not None
+        if self.iteration > self.config.iterations:
+            return not self._coverage_extends()
+        return False
+
+    def _coverage_extends(self) -> bool:
+        """Whether an extra batch of coverage picks follows the last iteration
+        (``coverage.extra_batches`` not used up, the hidden-tumor probability above
+        ``coverage.bound``)."""
+        cov = self.config.coverage
+        if cov.bound is None or self.iteration > self.config.iterations + cov.extra_batches:
+            return False
+        if self._pending is not None:
+            return True
+        if self._hidden is None or self._hidden[0] != self.gp.version:
+            self._hidden = (self.gp.version, self.hidden_tumor_probability())
+        return self._hidden[1] > cov.bound
 
     def _check_stop(self) -> None:
         stop = self.config.stop
@@ -155,6 +179,10 @@ class Session:
                 return
             area = posterior_misclassified_area(self.posterior(), lvl, radius=self.radius_m(stop.radius))
             if area * 1e6 < stop.misclassified_mm2:
+                bound = self.config.coverage.bound
+                if bound is not None and self.hidden_tumor_probability() > bound:
+                    self._cover_now = True  # a tumor could still hide in unexplored tissue: look first
+                    return
                 self.stopped = f"expected misclassified area {area * 1e6:.3f} mm^2 < {stop.misclassified_mm2:g} mm^2"
 
     @property
@@ -169,7 +197,7 @@ class Session:
         ``mu - (H beta - beta_0)`` (the fitted tilt removed, its offset kept).
         """
         if self._posterior is None or self._posterior.version != self.gp.version:
-            self._posterior = Posterior.of(self.gp, self.workspace, trend=self.config.model.trend)
+            self._posterior = Posterior.of(self.gp, self.workspace, trend=self.trend)
         return self._posterior
 
     def mean_for_level(self) -> F64:
@@ -217,6 +245,18 @@ class Session:
         """Boundary error against a known tumor."""
         return evaluate(self.region(), truth, self.workspace)
 
+    def hidden_tumor_probability(self) -> float:
+        """The bound on the probability that a stiff disk of ``coverage.min_radius`` lies
+        outside the estimated region (:func:`palpate.gpas.coverage.hidden_tumor_probability`;
+        1.0 before there is a level)."""
+        try:
+            lvl = self.level_estimate()
+        except NoContrastError:
+            return 1.0
+        post = self.posterior()
+        return hidden_tumor_probability(post.mean, post.sigma, self.workspace, float(lvl.value),
+                                        radius=self.config.coverage.min_radius, level_std=float(lvl.std or 0.0))
+
     def confident_sets(
         self,
         *,
@@ -229,9 +269,15 @@ class Session:
         """Confident sets of the current estimate at ``1 - delta``
         (:func:`palpate.gpas.confidence.posterior_confident_sets`); ``radius`` in (largest)
         lengthscales around the estimated boundary (``None``: the whole grid); a method's
-        defaults are in :attr:`palpate.gpas.methods.Method.confidence`."""
+        defaults are in :attr:`palpate.gpas.methods.Method.confidence`. Over the whole
+        grid (``radius=None``) the margin farther than 2 lengthscales from the estimated
+        boundary is also returned as ``unknown`` (unexplored tissue, neither inside nor
+        outside), and the band's joint draws take :data:`WHOLE_GRID_POINTS` grid points
+        (the most ambiguous half, then a stride over the rest)."""
         return posterior_confident_sets(self.posterior(), self.level_estimate(), delta=delta, method=method, rng=rng,
-                                        radius=self.radius_m(radius), kernels=kernels)
+                                        radius=self.radius_m(radius), kernels=kernels,
+                                        unknown_beyond=self.radius_m(2.0) if radius is None else None,
+                                        max_points=WHOLE_GRID_POINTS if radius is None else 1500)
 
     # --- ask / tell ------------------------------------------------------------------
     def ask(self, *, start: ArrayLike | None = None) -> Plan:
@@ -246,7 +292,19 @@ class Session:
         s = self.position if start is None else as_points(start, name="start")[0]
         batch: Batch | None
         lvl: float | None = None
-        if self.iteration == 0 and self.gp.n == 0:
+        extra = None
+        if self.iteration > self.config.iterations and (lvl0 := self._level_or_none()) is not None:
+            cov = self.config.coverage
+            assert cov.bound is not None
+            size = self.config.batch_size
+            if self.config.stop.budget is not None:
+                size = min(size, self.config.stop.budget - self.gp.n)
+            extra = coverage_batch(self.gp, self.mean_for_level(), self.workspace, lvl0, radius=cov.min_radius,
+                                   bound=cov.bound, size=size, allowed=~self._chosen,
+                                   level_std=float(self.level_estimate().std or 0.0))
+        if extra is not None:
+            batch, kind, lvl = extra, "coverage", self._level_or_none()
+        elif self.iteration == 0 and self.gp.n == 0:
             pts, idx = self._initial_design()
             batch = Batch(points=pts, indices=idx, fantasy=None)
             kind = "initial"
@@ -268,8 +326,14 @@ class Session:
                 k_in = interior_count(self.config.interior_per_batch, acq, self.level_estimate(),
                                       plateau=isinstance(self.level_rule, PlateauLevel))
             score_fn = None
-            if self.config.model.trend or k_in:
+            if self.trend or k_in:
                 score_fn = batch_score(acq, self.mean_for_level(), self.gp.scale, h, k_in)
+            cov = self.config.coverage
+            if cov.bound is not None and cov.per_batch and lvl is not None and acq.name != "evr" and self._coverage_due():
+                base = score_fn or batch_score(acq, self.mean_for_level(), self.gp.scale, h, 0)
+                score_fn = coverage_score(base, self.mean_for_level(), self.workspace, h, radius=cov.min_radius,
+                                          bound=cov.bound, per_batch=cov.per_batch,
+                                          level_std=float(self.level_estimate().std or 0.0))
             batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
             kind = "adaptive" if self.iteration > 0 else "initial"
         tour: Tour = plan_tour(batch.points, start=s)
@@ -282,6 +346,16 @@ class Session:
         if isinstance(self.acquisition, Schedule):
             return self.acquisition.at(max(self.iteration, 1))
         return self.acquisition
+
+    def _coverage_due(self) -> bool:
+        """Whether the next batch may spend points on the coverage rule: one of the last
+        ``coverage.final_batches`` batches (of the iterations or of the budget), or the
+        expected-area rule alone would have stopped the session."""
+        cfg = self.config
+        left = cfg.iterations - self.iteration + 1
+        if cfg.stop.budget is not None:
+            left = min(left, math.ceil((cfg.stop.budget - self.gp.n) / cfg.batch_size))
+        return self._cover_now or left <= cfg.coverage.final_batches
 
     def _level_or_none(self) -> float | None:
         try:
@@ -349,8 +423,13 @@ class Session:
             if pend.batch is not None:
                 self._chosen[pend.batch.indices] = True
             if not remaining:
-                if self.config.model.kernel_select is not None and isinstance(self.gp, GaussianProcess):
-                    select_kernel(self.gp, self.config.model.kernel_select)
+                if self.config.model.trend_select and isinstance(self.gp, GaussianProcess):
+                    self._select_trend()
+                mc = self.config.model
+                if mc.lengthscale_select is not None and isinstance(self.gp, GaussianProcess):
+                    select_hyperparameters(self.gp, mc.kernel_select, mc.lengthscale_select)
+                elif mc.kernel_select is not None and isinstance(self.gp, GaussianProcess):
+                    select_kernel(self.gp, mc.kernel_select)
                 self.history.append(
                     {
                         "iteration": pend.plan.iteration,
@@ -360,6 +439,7 @@ class Session:
                         "level": pend.plan.level,
                         "n_measurements": self.gp.n,
                         "kernel": getattr(getattr(self.gp, "hyper", None), "kernel", None),
+                        "trend": self.trend,
                     }
                 )
                 self.path_length += pend.plan.tour_length
@@ -374,6 +454,24 @@ class Session:
                     None,
                 )
         self.position = P[-1].copy() if position is None else as_points(position, name="position")[0]
+
+    def _select_trend(self) -> None:
+        """Take the trend or the zero-mean model, whichever the evidence prefers
+        (:func:`palpate.gpas.evidence.prefer_trend`); the GP is rebuilt on the same data
+        when the choice changes."""
+        gp = self.gp
+        assert isinstance(gp, GaussianProcess)
+        if gp.n < 10:
+            return
+        want = prefer_trend(gp, self.workspace.bounds, current=self.trend)
+        if want == self.trend:
+            return
+        new = GaussianProcess(gp.hyper, grid=self.workspace.grid, mean="linear" if want else "zero",
+                              bounds=self.workspace.bounds)
+        new.add(gp.X, gp.y)
+        new.version = gp.version + 1
+        self.gp = new
+        self.trend = want
 
     def state(self) -> dict[str, Any]:
         """A JSON-friendly summary of the session's progress."""
