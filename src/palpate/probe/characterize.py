@@ -30,6 +30,7 @@ from scipy.ndimage import median_filter
 from scipy.signal import savgol_filter
 
 from palpate.errors import ConfigError, DataError
+from palpate.probe.lag import PassLag, filter_lag, pass_lag
 from palpate.probe.recording import DvrkSweep
 from palpate.probe.spec import DETECTION_SIGMAS, SPRING_RATE_N_PER_M
 
@@ -47,6 +48,8 @@ __all__ = [
     "RowFigures",
     "SweepReport",
     "characterize_sweeps",
+    "SweepLag",
+    "sweep_lag",
 ]
 
 
@@ -373,3 +376,89 @@ def characterize_sweeps(
     return SweepReport(
         rows, sigma, sensitivity(sigma, metres=False), hyst, pairs, trim_m, noise_window
     )
+
+
+@dataclass(frozen=True)
+class SweepLag:
+    """The filter lag measured on two opposite dVRK sweep files (:func:`sweep_lag`).
+
+    ``passes``: :func:`palpate.probe.lag.pass_lag` of the mean profile of each file's
+    ``rows`` rows crossing the inclusion (paired by cross-track position);
+    ``step_m``: the median distance between consecutive samples of those rows, so
+    ``samples`` = ``passes.distance_m / step_m`` is the lag in samples of the log;
+    ``filter_s``: the lag the firmware filter's length and rate imply, seconds.
+    """
+
+    passes: PassLag
+    step_m: float
+    rows: int
+    filter_s: float
+
+    @property
+    def samples(self) -> float:
+        return self.passes.distance_m / self.step_m
+
+
+def sweep_lag(
+    sweeps: list[DvrkSweep],
+    *,
+    rows: int = 4,
+    trim_m: float = 2e-3,
+    step_m: float = 0.1e-3,
+    smooth_m: float = 0.5e-3,
+    max_lag_m: float = 6e-3,
+) -> SweepLag:
+    """The probe's lag from two sweep files run in opposite directions over the same
+    lines: the ``rows`` rows of the first file with the most contrast (smoothed peak
+    over median) are paired with the rows of the second nearest in cross-track
+    position; each file's rows are averaged (each less its median) into one profile on
+    a ``step_m`` grid, and the two profiles go to :func:`palpate.probe.lag.pass_lag`."""
+    if len(sweeps) != 2:
+        raise DataError(f"the lag needs exactly two sweep files (one each way); got {len(sweeps)}")
+    allpos = np.concatenate([s.position_m for s in sweeps])
+    along, across, _ = sweep_frame(allpos)
+    per: list[list[tuple[NDArray[np.float64], NDArray[np.float64], float, float]]] = []
+    start = 0
+    for s in sweeps:
+        a, c, v = along[start : start + len(s)], across[start : start + len(s)], s.value
+        start += len(s)
+        out = []
+        for sl in split_rows(a):
+            ra, rv = a[sl], v[sl]
+            keep = np.abs(ra - ra[0]) >= trim_m
+            if keep.sum() < 20:
+                continue
+            sm = median_filter(rv[keep], size=15, mode="nearest")
+            out.append((ra[keep], rv[keep], float(np.median(c[sl])), float(sm.max() - np.median(sm))))
+        per.append(out)
+    if not per[0] or not per[1]:
+        raise DataError("each sweep file needs at least one usable row")
+    first = sorted(per[0], key=lambda r: -r[3])[: max(1, rows)]
+    b_across = np.array([r[2] for r in per[1]])
+    second = [per[1][int(np.argmin(np.abs(b_across - r[2])))] for r in first]
+    dirs = []
+    for group in (first, second):
+        d = {int(np.sign(r[0][-1] - r[0][0])) for r in group}
+        if len(d) != 1:
+            raise DataError("the rows of one sweep file run in both directions; expected one direction per file")
+        dirs.append(d.pop())
+    lo = max(max(r[0].min() for r in g) for g in (first, second))
+    hi = min(min(r[0].max() for r in g) for g in (first, second))
+    if hi - lo < 10 * step_m:
+        raise DataError("the two sweep files do not cover the same lines")
+    grid = np.arange(lo, hi, step_m)
+    profiles = []
+    for group in (first, second):
+        ps = []
+        for ra, rv, _, _ in group:
+            o = np.argsort(ra, kind="stable")
+            p = np.interp(grid, ra[o], rv[o])
+            ps.append(p - np.median(p))
+        profiles.append(np.mean(ps, axis=0))
+    g0 = grid if dirs[0] > 0 else grid[::-1]
+    g1 = grid if dirs[1] > 0 else grid[::-1]
+    p0 = profiles[0] if dirs[0] > 0 else profiles[0][::-1]
+    p1 = profiles[1] if dirs[1] > 0 else profiles[1][::-1]
+    passes = pass_lag(g0, p0, g1, p1, step_m=step_m / 2, smooth_m=smooth_m, max_lag_m=max_lag_m)
+    step = float(np.median(np.concatenate([np.abs(np.diff(r[0])) for r in (*first, *second)])))
+    return SweepLag(passes, step, len(first), filter_lag())

@@ -54,7 +54,7 @@ from palpate.errors import ConfigError, ProbeError
 from palpate.probe.device import Probe, Readings, ReconnectAttempt, ReconnectPolicy
 from palpate.probe.flags import EXCLUDED, SampleFlag, describe_flags
 from palpate.probe.frames import StreamStats
-from palpate.probe.spec import DETECTION_SIGMAS, NOISE_SIGMA_M
+from palpate.probe.spec import DETECTION_SIGMAS, NOISE_SIGMA_M, SAMPLE_RATE_HZ
 from palpate.probe.urls import open_probe
 from palpate.tissue.model import Tissue
 from palpate.tissue.plane import TissuePlane
@@ -106,6 +106,14 @@ class TissueProbe:
     ``compliance * depth`` plus Gaussian noise of ``deflection_noise`` metres (12.9 um,
     the PALP probe's), and zero out of contact. ``seed`` and the sample ``key`` fix the
     noise of each sample.
+
+    ``filter_window`` > 1 reproduces the probe's moving average (50 samples at
+    ``rate_hz`` = 300 Hz on the PALP): the noise-free part of the reading is the mean of
+    the tissue over the tip's positions at ``t - k / rate_hz``, ``k = 0 .. window - 1``,
+    interpolated from the positions :meth:`poll` recorded (the controller polls before
+    every servo step), so a reading lags the tip by
+    :func:`palpate.probe.lag.filter_lag` seconds, as on the real probe; the noise is
+    that of one reading.
     """
 
     def __init__(
@@ -117,30 +125,79 @@ class TissueProbe:
         compliance: float = 0.5,
         deflection_noise: float = PROBE_NOISE,
         seed: int = 0,
+        filter_window: int = 1,
+        rate_hz: float = SAMPLE_RATE_HZ,
     ) -> None:
         if not (0 < compliance <= 1):
             raise ConfigError(f"compliance must be in (0, 1]; got {compliance!r}")
         if not (deflection_noise >= 0 and math.isfinite(deflection_noise)):
             raise ConfigError(f"deflection_noise must be >= 0 metres; got {deflection_noise!r}")
+        if not (isinstance(filter_window, int) and not isinstance(filter_window, bool) and filter_window >= 1):
+            raise ConfigError(f"filter_window must be an integer >= 1 samples; got {filter_window!r}")
+        if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ConfigError(f"rate_hz must be a positive number of Hz; got {rate_hz!r}")
         self.robot = robot
         self.plane = plane
         self.tissue = tissue
         self.compliance = float(compliance)
         self.deflection_noise = float(deflection_noise)
         self.seed = int(seed)
+        self.filter_window = int(filter_window)
+        self.rate_hz = float(rate_hz)
         self._count = 0
+        self._history: collections.deque[tuple[float, F64]] = collections.deque(maxlen=256)
+        self._last_t: float | None = None
+
+    def poll(self) -> None:
+        """Record where the tip is now (the filter's history); no-op without a filter.
+
+        The controller polls before each servo step: the position seen then was reached
+        by the previous step, so it is stamped with the previous poll's (or read's) time.
+        """
+        if self.filter_window > 1:
+            self._remember(reached_before=True)
+
+    def _remember(self, *, reached_before: bool = False) -> F64:
+        now = getattr(self.robot, "now", None)
+        pos = np.asarray(self.robot.true_position(), dtype=np.float64)
+        if callable(now):
+            t_now = float(now())
+            t = self._last_t if (reached_before and self._last_t is not None) else t_now
+            self._last_t = t_now
+            while self._history and t <= self._history[-1][0]:
+                self._history.pop()
+            self._history.append((t, pos.copy()))
+        return pos
+
+    def _filtered(self, uv_now: F64) -> float:
+        """The noise-free reading through the moving average: the tissue's mean over the
+        tip's positions of the window (the current one when there is no history)."""
+        if self.filter_window <= 1 or len(self._history) < 2:
+            return float(self.tissue.truth(uv_now)[0])
+        t = np.array([h[0] for h in self._history])
+        P = np.array([h[1] for h in self._history])
+        q = t[-1] - np.arange(self.filter_window) / self.rate_hz
+        past = np.column_stack([np.interp(q, t, P[:, c]) for c in range(P.shape[1])])
+        uv, depth = self.plane.to_tissue(past)
+        inside = depth > 0
+        if not inside.any():
+            return float(self.tissue.truth(uv_now)[0])
+        return float(np.mean(self.tissue.truth(uv[inside])))
 
     def read(self, *, key: int | None = None) -> ProbeReading:
         if key is None:
             key = 1_000_000_000 + self._count
         self._count += 1
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x5A, int(key)]))
-        uv, depth = self.plane.to_tissue(self.robot.true_position())
+        pos = self._remember() if self.filter_window > 1 else self.robot.true_position()
+        uv, depth = self.plane.to_tissue(pos)
         d = float(depth[0])
         noise = float(rng.normal(0.0, self.deflection_noise)) if self.deflection_noise > 0 else 0.0
         if d <= 0:
             return ProbeReading(value=float("nan"), deflection=noise)
         value = float(self.tissue.measure(uv, rng)[0])
+        if self.filter_window > 1:
+            value += self._filtered(uv) - float(self.tissue.truth(uv)[0])
         return ProbeReading(value=value, deflection=self.compliance * d + noise)
 
 
