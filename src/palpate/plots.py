@@ -19,7 +19,7 @@ from palpate.geometry import Shape, Workspace
 if TYPE_CHECKING:
     from palpate.gpas.session import Session
 
-__all__ = ["plot_session", "plot_map", "plot_convergence", "subplots"]
+__all__ = ["plot_session", "plot_map", "plot_convergence", "plot_error_time", "subplots"]
 
 
 def subplots(nrows: int = 1, ncols: int = 1, **kw: Any) -> tuple[Any, Any]:
@@ -153,6 +153,41 @@ def plot_convergence(
         ax.grid(alpha=0.3)
         if gname:
             ax.set_title(gname, fontsize=10)
+        ax.legend(fontsize=8)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    return out
+
+
+def plot_error_time(
+    panels: Mapping[str, Mapping[str, Sequence[Sequence[tuple[float, float]]]]],
+    path: str | Path,
+    *,
+    ylabel: str = "symmetric difference (% of search area)",
+) -> Path:
+    """Error against robot time, one panel per phantom and one colour per method.
+
+    ``panels`` maps a panel title (a phantom) to ``{method: trials}``, each trial a
+    sequence of ``(robot time s, error %)`` points in time order; every trial is drawn,
+    the methods' final points marked: how long the robot must palpate for an error.
+    """
+    fig, axes = subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8), constrained_layout=True, squeeze=False)
+    colours = ["C0", "C1", "C2", "C3", "C4", "C5", "C6"]
+    for ax, (title, group) in zip(axes[0], panels.items(), strict=True):
+        for k, (name, trials) in enumerate(group.items()):
+            c = colours[k % len(colours)]
+            for j, trial in enumerate(trials):
+                pts = np.asarray(trial, dtype=np.float64).reshape(-1, 2)
+                if not len(pts):
+                    continue
+                ax.plot(pts[:, 0], pts[:, 1], color=c, lw=1.0, alpha=0.7, label=name if j == 0 else None)
+                ax.plot(pts[-1, 0], pts[-1, 1], "o", color=c, ms=4)
+        ax.set_xlabel("robot time (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.set_title(title, fontsize=10)
         ax.legend(fontsize=8)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -224,7 +224,7 @@ def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tu
 
 
 @click.command("table32", cls=PalpateCommand)
-@click.option("--trials", type=click.IntRange(min=1), default=5, show_default=True, help="ILS-UCB trials per phantom.")
+@click.option("--trials", type=click.IntRange(min=1), default=5, show_default=True, help="Adaptive trials per phantom and method.")
 @seed_option("Seed of the probe noise and the robot's positioning error (an integer >= 0).")
 @click.option("--grid", type=click.IntRange(min=2), default=100, show_default=True, help="Candidate grid points per axis.")
 @click.option("--noise", type=_FRACTION, default=0.05, show_default=True, help="Probe noise, a fraction of the stiffness range.")
@@ -233,21 +233,30 @@ def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tu
 @click.option("--iterations", type=click.IntRange(min=0), default=20, show_default=True, help="Adaptive batches after the initial design.")
 @click.option("--model", type=click.Choice(["exact", "local", "auto"]), default="exact", show_default=True,
               help="GP fusing the along-path samples: the exact reference, LocalGP, or chosen by size.")
+@click.option("--probe-filter", type=click.IntRange(min=1), default=50, show_default=True,
+              help="The simulated probe's moving average, samples at 300 Hz (1: no filter, no lag).")
+@click.option("--lag", "lag_ms", type=Quantity("ms", min=0), default=None,
+              help="Lag correction of the +lag rows, ms (default: the filter's, (window - 1) / 600 Hz = 81.7 ms).")
+@click.option("--figure", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Draw error against robot time for each method to this PNG.")
 @json_option("Print the results as one JSON object instead of the table.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also write the results as JSON to this file.")
 def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: float, iterations: int, model: str,
-            as_json: bool, output: Path | None) -> None:
-    """Thesis Table 3.2 (physical protocol) on the simulated dVRK: raster vs ILS-UCB."""
-    from palpate.experiments.table32 import THESIS_TABLE32, Table32Config, run_table32
+            probe_filter: int, lag_ms: float | None, figure: Path | None, as_json: bool, output: Path | None) -> None:
+    """Thesis Table 3.2 (physical protocol) on the simulated dVRK: the raster, ILS-UCB with
+    the thesis's batch rule, and travel-aware batches with lag correction."""
+    from palpate.experiments.table32 import THESIS_TABLE32, Table32Config, claims, run_table32
     from palpate.experiments.table32 import _fmt as fmt
 
     cfg = Table32Config(trials=trials, seed=seed, grid=grid, noise=noise, position_error=position_error_mm * 1e-3,
-                        iterations=iterations, model=model)
+                        iterations=iterations, model=model, filter_window=probe_filter,
+                        lag=None if lag_ms is None else lag_ms * 1e-3)
     echo = (lambda *a, **k: None) if as_json else click.echo
     echo(
         f"Table 3.2, simulated dVRK: 5.4 x 4.9 cm, alpha 0.7, 5 mm/s, probe noise {noise:.0%}, "
-        f"positioning error {position_error_mm:g} mm, grid {grid}x{grid}, seed {seed}, {trials} ILS-UCB trials"
+        f"positioning error {position_error_mm:g} mm, probe filter {probe_filter} samples at 300 Hz, lag correction "
+        f"{cfg.correction * 1e3:.1f} ms, grid {grid}x{grid}, seed {seed}, {trials} adaptive trials"
     )
     res = run_table32(cfg, echo=None if as_json else click.echo)
     ok = True
@@ -255,21 +264,23 @@ def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: 
         th = THESIS_TABLE32[tumor]
         echo(f"\n{tumor} (error % of {cfg.width * cfg.height * 1e4:.2f} cm^2)")
         echo(f"{'method':<12} {'measured':>9} {'selected':>9} {'path m':>8} {'time s':>9} {'error %':>14}   thesis")
-        raster, _, ils = rows
-        echo(fmt(raster) + f"   {th['raster']:.2f} ({th['raster_n']} measurements)")
-        echo(fmt(rows[1]) + "   -")
-        echo(fmt(ils) + f"   {th['ils_mean']:.2f} +- {th['ils_std']:.2f} (200 selected points)")
-        echo("  ILS-UCB trials: " + ", ".join(f"{e:.2f}" for e in ils.errors))
-        checks = {
-            "error no worse than raster": ils.mean("errors") <= raster.mean("errors"),
-            ">= 10x fewer selected points": raster.mean("measurements") >= 10 * ils.mean("selected"),
-            "shorter palpation time": ils.mean("time_s") < raster.mean("time_s"),
-        }
-        for k, v in checks.items():
-            echo(f"  [{'ok' if v else 'FAIL'}] ILS-UCB {k}")
+        notes = {"raster": f"{th['raster']:.2f} ({th['raster_n']} measurements)",
+                 "ils-ucb": f"{th['ils_mean']:.2f} +- {th['ils_std']:.2f} (200 selected points)"}
+        for r in rows:
+            echo(fmt(r) + f"   {notes.get(r.method, '-')}")
+        for r in rows:
+            if len(r.errors) > 1:
+                echo(f"  {r.method} trials: " + ", ".join(f"{e:.2f}" for e in r.errors))
+        for k, v in claims(rows).items():
+            echo(f"  [{'ok' if v else 'FAIL'}] {k}")
             ok &= v
+    if figure is not None:
+        from palpate.plots import plot_error_time
+
+        plot_error_time({t: {r.method: r.curves for r in rows if r.method != "raster 1/mm"} for t, rows in res.items()}, figure)
+        echo(f"wrote {figure}")
     doc = {"config": asdict(cfg), "results": {t: [asdict(r) for r in rows] for t, rows in res.items()},
-           "thesis": THESIS_TABLE32, "claims_hold": ok}
+           "thesis": THESIS_TABLE32, "claims": {t: claims(rows) for t, rows in res.items()}, "claims_hold": ok}
     if output is not None:
         output.write_text(json.dumps(doc, indent=2))
     if as_json:

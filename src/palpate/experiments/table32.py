@@ -12,36 +12,46 @@ on the dVRK), on the registered region:
   hold ~10,000 samples on the grid within its memory budget). It is sampled at the
   thesis's raster density (``raster_spacing``, 1/7 mm: 9,965 samples over its raster),
   and also at one sample per mm for comparison.
-* **ILS-UCB**: the physical protocol's adaptive session (16 initial points on a uniform
-  grid, 20 batches of 10, alpha = 0.7, gamma = 0.5), sliding between the points at 5 mm/s
-  with every along-path sample (1 per mm) told to the GP; ``trials`` trials differing in
-  the probe's noise.
+* **raster +lag**: the same raster samples, each placed where the probe was at the centre
+  of its filter window (:func:`palpate.probe.lag.place_at_filter_centre`).
+* **ILS-UCB**: the physical protocol's adaptive session with the thesis's batch rule
+  (points only; 16 initial points on a uniform grid, 20 batches of 10, alpha = 0.7,
+  gamma = 0.5), sliding between the points at 5 mm/s with every along-path sample (1 per
+  mm) told to the GP at its reported position; ``trials`` trials differing in the
+  session's and the probe's seeds.
+* **travel+lag**: the same session with travel-aware batches (:mod:`palpate.gpas.travel`,
+  the protocol's default) and every along-path sample told at its lag-corrected position.
 
+The simulated probe reproduces the PALP's 50-sample moving average at 300 Hz
+(``filter_window``), so every reading lags the tip by 81.7 ms (0.41 mm at 5 mm/s).
 Reported per method: measurements (and selected points), path length, palpation time
 (simulated clock, at 5 mm/s) and the symmetric-difference error (% of 26.46 cm^2), beside
-the thesis's numbers.
+the thesis's numbers; and for each trial the error against robot time (after each batch,
+or each fifth of the raster), the curves of :func:`palpate.plots.plot_error_time`.
 """
 
 from __future__ import annotations
 
-import json
+import contextlib
+import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import click
 import numpy as np
 
-from palpate.errors import ConfigError
+from palpate.errors import ConfigError, PalpateError
 from palpate.geometry import Shape
 from palpate.gpas.boundary import evaluate
+from palpate.probe.lag import filter_lag, place_at_filter_centre
 from palpate.runs import protocol
 from palpate.runs.maps import delaunay_map, map_region
 from palpate.runs.protocol import physical_session_config
 from palpate.runs.runner import RunOutcome, drive, open_world
 from palpate.runs.spec import ProbeSpec, RobotSpec, RunSpec, TissueSpec
 
-__all__ = ["THESIS_TABLE32", "Table32Config", "MethodResult", "run_table32", "table32"]
+__all__ = ["THESIS_TABLE32", "METHODS", "Table32Config", "MethodResult", "run_table32", "claims"]
 
 #: Thesis Table 3.2 (symmetric difference, % of 26.46 cm^2) and the counts it quotes.
 THESIS_TABLE32: dict[str, dict[str, Any]] = {
@@ -58,7 +68,9 @@ class Table32Config:
     simulated dVRK's RMS positioning error, m; ``grid``: candidate grid per axis;
     ``model``: the GP fusing the along-path samples (``exact``, the reference;
     ``local``, :class:`palpate.gp.LocalGP`; ``auto``, :func:`palpate.gp.make_model`'s
-    choice by the expected number of samples).
+    choice by the expected number of samples); ``filter_window``: the simulated probe's
+    moving average, samples at 300 Hz (1: none); ``lag``: the correction of the
+    ``+lag`` rows, seconds (None: the filter's own, :func:`palpate.probe.lag.filter_lag`).
     """
 
     trials: int = 5
@@ -76,25 +88,37 @@ class Table32Config:
     iterations: int = protocol.ITERATIONS
     tumors: tuple[str, ...] = ("disk", "horseshoe")
     model: str = "exact"
+    filter_window: int = protocol.FILTER_WINDOW
+    lag: float | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.trials, int) and self.trials >= 1):
             raise click.BadParameter(f"trials must be >= 1; got {self.trials!r}")
         if self.model not in ("exact", "local", "auto"):
             raise click.BadParameter(f"model must be exact, local or auto; got {self.model!r}")
+        if not (isinstance(self.filter_window, int) and self.filter_window >= 1):
+            raise click.BadParameter(f"filter_window must be an integer >= 1; got {self.filter_window!r}")
+        if self.lag is not None and not (math.isfinite(self.lag) and self.lag >= 0):
+            raise click.BadParameter(f"lag must be >= 0 seconds; got {self.lag!r}")
 
-    def run_spec(self, tumor: str, *, protocol: str, spacing: float, probe_seed: int, session_seed: int = 0) -> RunSpec:
+    @property
+    def correction(self) -> float:
+        """The lag correction of the ``+lag`` rows, seconds."""
+        return filter_lag(self.filter_window) if self.lag is None else float(self.lag)
+
+    def run_spec(self, tumor: str, *, protocol: str, spacing: float, probe_seed: int, session_seed: int = 0,
+                 path: str = "points", lag: float = 0.0) -> RunSpec:
         """The :class:`~palpate.runs.spec.RunSpec` of one row of the table."""
         return RunSpec(
             protocol=protocol,  # type: ignore[arg-type]
-            session=physical_session_config(iterations=self.iterations, noise=self.noise, seed=session_seed),
+            session=physical_session_config(iterations=self.iterations, noise=self.noise, seed=session_seed, path=path),
             width=self.width,
             height=self.height,
             nx=self.grid,
             ny=self.grid,
             tissue=TissueSpec(shape=tumor, noise=self.noise),
             robot=RobotSpec(position_error=self.position_error, seed=self.seed),
-            probe=ProbeSpec(seed=probe_seed),
+            probe=ProbeSpec(seed=probe_seed, filter_window=self.filter_window, lag=lag),
             depth=self.depth,
             speed=self.speed,
             spacing=spacing,
@@ -105,7 +129,8 @@ class Table32Config:
 
 @dataclass
 class MethodResult:
-    """One method on one phantom (lists over trials)."""
+    """One method on one phantom (lists over trials); ``curves`` per trial the
+    ``(robot time s, error %)`` points after each batch (or raster fraction)."""
 
     method: str
     tumor: str
@@ -115,6 +140,7 @@ class MethodResult:
     path_m: list[float] = field(default_factory=list)
     time_s: list[float] = field(default_factory=list)
     wall_s: list[float] = field(default_factory=list)
+    curves: list[list[tuple[float, float]]] = field(default_factory=list)
 
     def mean(self, name: str) -> float:
         return float(np.mean(getattr(self, name)))
@@ -135,31 +161,55 @@ def _run(spec: RunSpec) -> tuple[RunOutcome, Shape]:
     return out, shape
 
 
-def _raster(cfg: Table32Config, tumor: str, spacing: float, name: str) -> MethodResult:
+def _raster_error(uv: np.ndarray, v: np.ndarray, ws: Any, shape: Shape) -> float:
+    mu = delaunay_map(uv, v, ws)
+    return float(evaluate(map_region(mu, ws, protocol.ALPHA), shape, ws).error_percent)
+
+
+def _raster(cfg: Table32Config, tumor: str, spacing: float, name: str, *, corrected: str | None = None) -> list[MethodResult]:
+    """The raster row ``name`` (and, with ``corrected``, a row of that name from the same
+    samples placed at their lag-corrected positions)."""
     res = MethodResult(name, tumor)
     t0 = time.perf_counter()
     out, shape = _run(cfg.run_spec(tumor, protocol="raster", spacing=spacing, probe_seed=cfg.seed))
     ws = out.controller.workspace
     uv = np.array([s.uv for s in out.samples])
     v = np.array([s.value for s in out.samples])
-    mu = delaunay_map(uv, v, ws)
-    m = evaluate(map_region(mu, ws, protocol.ALPHA), shape, ws)
-    res.errors.append(m.error_percent)
-    res.measurements.append(len(out.samples))
-    res.selected.append(len(out.samples))
-    res.path_m.append(out.controller.path_length)
-    res.time_s.append(out.elapsed)
-    res.wall_s.append(time.perf_counter() - t0)
-    return res
+    t = np.array([s.t for s in out.samples])
+    rows = [(res, uv)]
+    if corrected is not None:
+        rows.append((MethodResult(corrected, tumor), place_at_filter_centre(t, uv, cfg.correction)))
+    for r, pos in rows:
+        r.errors.append(_raster_error(pos, v, ws, shape))
+        r.measurements.append(len(out.samples))
+        r.selected.append(len(out.samples))
+        r.path_m.append(out.controller.path_length)
+        r.time_s.append(out.elapsed)
+        cut = [int(round(f * len(v))) for f in (0.2, 0.4, 0.6, 0.8)]
+        curve = [(float(t[c - 1] - t[0]) * out.elapsed / max(float(t[-1] - t[0]), 1e-9), _raster_error(pos[:c], v[:c], ws, shape))
+                 for c in cut]
+        r.curves.append([*curve, (out.elapsed, r.errors[-1])])
+        r.wall_s.append(time.perf_counter() - t0)
+    return [r for r, _ in rows]
 
 
-def _ils(cfg: Table32Config, tumor: str) -> MethodResult:
-    res = MethodResult("ils-ucb", tumor)
+def _adaptive(cfg: Table32Config, tumor: str, name: str, *, path: str, lag: float) -> MethodResult:
+    res = MethodResult(name, tumor)
     for trial in range(cfg.trials):
         t0 = time.perf_counter()
         spec = cfg.run_spec(tumor, protocol="adaptive", spacing=cfg.spacing, probe_seed=cfg.seed * 1000 + trial + 1,
-                            session_seed=cfg.seed * 1000 + trial)
-        out, shape = _run(spec)
+                            session_seed=cfg.seed * 1000 + trial, path=path, lag=lag)
+        curve: list[tuple[float, float]] = []
+        robot, probe, shape = open_world(spec)
+        if shape is None:
+            raise ConfigError("table 3.2 needs a simulated tissue with a known tumor")
+
+        def batch_done(sess: Any, elapsed: float, _shape: Shape = shape, _curve: list[tuple[float, float]] = curve) -> None:
+            with contextlib.suppress(PalpateError):
+                _curve.append((float(elapsed), float(sess.metrics(_shape).error_percent)))
+
+        with robot:
+            out = drive(spec, robot, probe, region="registered", on_batch=batch_done)
         sc = spec.session
         if out.session is None:
             raise ConfigError("an adaptive run returned no session")
@@ -168,24 +218,47 @@ def _ils(cfg: Table32Config, tumor: str) -> MethodResult:
         res.measurements.append(len(out.samples))
         res.selected.append(sc.n_initial + sc.iterations * sc.batch_size)
         res.path_m.append(out.controller.path_length)
+        res.curves.append(curve)
         res.wall_s.append(time.perf_counter() - t0)
     return res
 
 
+#: The rows of the table, in order.
+METHODS = ("raster", "raster 1/mm", "raster +lag", "ils-ucb", "travel+lag")
+
+
 def run_table32(cfg: Table32Config | None = None, *, echo: Any = None) -> dict[str, list[MethodResult]]:
-    """Run the protocol for each phantom; returns {tumor: [raster, raster 1/mm, ils-ucb]}."""
+    """Run the protocol for each phantom; returns {tumor: rows in :data:`METHODS` order}:
+    raster, raster 1/mm, raster +lag, ILS-UCB (the thesis's rule) and travel+lag."""
     cfg = cfg or Table32Config()
     out: dict[str, list[MethodResult]] = {}
     for tumor in cfg.tumors:
         rows = [
-            _raster(cfg, tumor, cfg.raster_spacing, "raster"),
-            _raster(cfg, tumor, 1e-3, "raster 1/mm"),
-            _ils(cfg, tumor),
+            *_raster(cfg, tumor, cfg.raster_spacing, "raster", corrected="raster +lag"),
+            *_raster(cfg, tumor, 1e-3, "raster 1/mm"),
+            _adaptive(cfg, tumor, "ils-ucb", path="points", lag=0.0),
+            _adaptive(cfg, tumor, "travel+lag", path="travel", lag=cfg.correction),
         ]
-        out[tumor] = rows
+        by = {r.method: r for r in rows}
+        out[tumor] = [by[m] for m in METHODS]
         if echo:
             echo(f"  {tumor}: done")
     return out
+
+
+def claims(rows: list[MethodResult]) -> dict[str, bool]:
+    """The claims one phantom's rows are checked against (names say what they compare)."""
+    by = {r.method: r for r in rows}
+    raster, ils, travel = by["raster"], by["ils-ucb"], by["travel+lag"]
+    return {
+        "ILS-UCB error no worse than raster": ils.mean("errors") <= raster.mean("errors"),
+        "ILS-UCB >= 10x fewer selected points than raster measurements": raster.mean("measurements") >= 10 * ils.mean("selected"),
+        "ILS-UCB shorter palpation time than raster": ils.mean("time_s") < raster.mean("time_s"),
+        "travel+lag error <= raster error / 2": travel.mean("errors") <= raster.mean("errors") / 2,
+        "travel+lag time <= raster time / 2": travel.mean("time_s") <= raster.mean("time_s") / 2,
+        "travel+lag error <= ILS-UCB error": travel.mean("errors") <= ils.mean("errors"),
+        "travel+lag time <= 0.7 x ILS-UCB time": travel.mean("time_s") <= 0.7 * ils.mean("time_s"),
+    }
 
 
 def _fmt(r: MethodResult) -> str:
@@ -194,47 +267,3 @@ def _fmt(r: MethodResult) -> str:
         f"{r.method:<12} {r.mean('measurements'):>9.0f} {r.mean('selected'):>9.0f} {r.mean('path_m'):>8.2f} "
         f"{r.mean('time_s'):>9.0f} {err:>14}"
     )
-
-
-@click.command("table32")
-@click.option("--trials", type=int, default=5, show_default=True, help="ILS-UCB trials per phantom.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--grid", type=int, default=protocol.GRID, show_default=True, help="Candidate grid points per axis.")
-@click.option("--noise", type=float, default=protocol.NOISE, show_default=True, help="Probe noise, fraction of the stiffness range.")
-@click.option("--position-error-mm", type=float, default=protocol.POSITION_ERROR * 1e3, show_default=True)
-@click.option("--iterations", type=int, default=protocol.ITERATIONS, show_default=True)
-@click.option("--model", type=click.Choice(["exact", "local", "auto"]), default="exact", show_default=True,
-              help="GP fusing the along-path samples: the exact reference, LocalGP, or chosen by size.")
-@click.option("--json", "as_json", type=click.Path(dir_okay=False), default=None, help="Also write the results as JSON.")
-def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: float, iterations: int, model: str, as_json: str | None) -> None:
-    """Thesis Table 3.2 (physical protocol) on the simulated dVRK: raster vs ILS-UCB."""
-    cfg = Table32Config(trials=trials, seed=seed, grid=grid, noise=noise, position_error=position_error_mm * 1e-3, iterations=iterations, model=model)
-    click.echo(
-        f"Table 3.2, simulated dVRK: {cfg.width * 1e2:.1f} x {cfg.height * 1e2:.1f} cm, alpha {protocol.ALPHA:g}, "
-        f"{cfg.speed * 1e3:g} mm/s, probe noise {noise:.0%}, "
-        f"positioning error {position_error_mm:g} mm, grid {grid}x{grid}, seed {seed}, {trials} ILS-UCB trials"
-    )
-    res = run_table32(cfg, echo=click.echo)
-    ok = True
-    for tumor, rows in res.items():
-        th = THESIS_TABLE32[tumor]
-        click.echo(f"\n{tumor} (error % of {cfg.width * cfg.height * 1e4:.2f} cm^2)")
-        click.echo(f"{'method':<12} {'measured':>9} {'selected':>9} {'path m':>8} {'time s':>9} {'error %':>14}   thesis")
-        raster, _, ils = rows
-        click.echo(_fmt(raster) + f"   {th['raster']:.2f} ({th['raster_n']} measurements)")
-        click.echo(_fmt(rows[1]) + "   -")
-        click.echo(_fmt(ils) + f"   {th['ils_mean']:.2f} +- {th['ils_std']:.2f} (200 selected points)")
-        click.echo("  ILS-UCB trials: " + ", ".join(f"{e:.2f}" for e in ils.errors))
-        checks = {
-            "error no worse than raster": ils.mean("errors") <= raster.mean("errors"),
-            ">= 10x fewer selected points": raster.mean("measurements") >= 10 * ils.mean("selected"),
-            "shorter palpation time": ils.mean("time_s") < raster.mean("time_s"),
-        }
-        for k, v in checks.items():
-            click.echo(f"  [{'ok' if v else 'FAIL'}] ILS-UCB {k}")
-            ok &= v
-    if as_json:
-        with open(as_json, "w") as f:
-            json.dump({"config": {k: v for k, v in asdict(cfg).items()}, "results": {t: [asdict(r) for r in rows] for t, rows in res.items()}, "thesis": THESIS_TABLE32}, f, indent=2)
-    click.echo("\nall claims hold" if ok else "\nsome claims do not hold")
-

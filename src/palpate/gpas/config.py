@@ -19,12 +19,15 @@ import types
 import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from palpate.errors import ConfigError
 from palpate.gp.kernels import KERNELS
 from palpate.gp.model import GPHyperparameters, MeanBasis
 from palpate.gpas.acquisition import Acquisition, Schedule, parse_acquisition
+
+if TYPE_CHECKING:
+    from palpate.gpas.travel import TravelCost
 
 __all__ = [
     "GP_NOISE_FLOOR",
@@ -34,6 +37,7 @@ __all__ = [
     "ModelConfig",
     "LevelConfig",
     "StopConfig",
+    "PathConfig",
     "SessionConfig",
 ]
 
@@ -279,6 +283,49 @@ class StopConfig:
 
 
 @dataclass(frozen=True)
+class PathConfig:
+    """How a batch and the probe's path through it are chosen.
+
+    ``rule="points"``: the thesis's rule (the points alone, variance-only updates, then
+    the shortest tour through them). ``rule="travel"``: the batch and its path chosen
+    together (:mod:`palpate.gpas.travel`): each point's value includes the samples the
+    probe takes sliding to it every ``spacing`` m, divided by the robot time, at
+    ``speed`` m/s plus ``overhead_s`` per point; the next point is one of the
+    acquisition's best ``candidates``; ``along`` weighs the along-path samples against
+    the point itself (1: one effective sample per lengthscale of path).
+    """
+
+    rule: Literal["points", "travel"] = "points"
+    speed: float = 5e-3
+    spacing: float = 1e-3
+    overhead_s: float = 1.0
+    candidates: int = 64
+    along: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.rule not in ("points", "travel"):
+            raise ConfigError(f"path.rule must be 'points' or 'travel'; got {self.rule!r}")
+        for name in ("speed", "spacing"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"path.{name} must be a positive number (SI units); got {v!r}")
+        v = self.overhead_s
+        if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+            raise ConfigError(f"path.overhead_s must be a non-negative number of seconds; got {v!r}")
+        v = self.along
+        if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+            raise ConfigError(f"path.along must be a non-negative weight; got {v!r}")
+        if not (isinstance(self.candidates, int) and not isinstance(self.candidates, bool) and self.candidates >= 1):
+            raise ConfigError(f"path.candidates must be an integer >= 1; got {self.candidates!r}")
+
+    def cost(self) -> TravelCost:
+        """The robot's time model (:class:`palpate.gpas.travel.TravelCost`)."""
+        from palpate.gpas.travel import TravelCost
+
+        return TravelCost(speed=self.speed, spacing=self.spacing, overhead_s=self.overhead_s)
+
+
+@dataclass(frozen=True)
 class SessionConfig:
     """Everything that defines an adaptive palpation session (JSON-serialisable).
 
@@ -313,6 +360,7 @@ class SessionConfig:
     stop: StopConfig = field(default_factory=StopConfig)
     interior_per_batch: int = 0
     region_needs_support: bool = False
+    path: PathConfig = field(default_factory=PathConfig)
 
     def __post_init__(self) -> None:
         try:
@@ -331,7 +379,7 @@ class SessionConfig:
             raise ConfigError(f"initial must be 'random' or 'grid'; got {self.initial!r}")
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)):
             raise ConfigError(f"seed must be an integer; got {self.seed!r}")
-        for name, cls in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig)):
+        for name, cls in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig), ("path", PathConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"{name} must be a {cls.__name__}; got {type(getattr(self, name)).__name__}")
         if self.stop.budget is not None and self.stop.budget < self.n_initial:
@@ -370,7 +418,7 @@ class SessionConfig:
             raise ConfigError(f"a session config is a table/object; got {type(d).__name__}")
         out = _from_flat(d) if ("hyper" in d or isinstance(d.get("level"), str)) else dict(d)
         _check_keys("session config", out, cls)
-        for name, sub in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig)):
+        for name, sub in (("model", ModelConfig), ("level", LevelConfig), ("stop", StopConfig), ("path", PathConfig)):
             if name in out:
                 part = out[name]
                 if not isinstance(part, Mapping):

@@ -40,6 +40,7 @@ from palpate.gpas.levels import LevelRule, PlateauLevel, make_level_rule
 from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
 from palpate.gpas.snapshot import Level, Posterior
+from palpate.gpas.travel import select_travel_batch
 
 __all__ = ["Session", "Plan"]
 
@@ -245,6 +246,7 @@ class Session:
             raise ConfigError(f"the session is complete ({self.config.iterations} iterations); nothing to ask")
         s = self.position if start is None else as_points(start, name="start")[0]
         batch: Batch | None
+        tour: Tour | None = None
         lvl: float | None = None
         if self.iteration == 0 and self.gp.n == 0:
             pts, idx = self._initial_design()
@@ -270,9 +272,15 @@ class Session:
             score_fn = None
             if self.config.model.trend or k_in:
                 score_fn = batch_score(acq, self.mean_for_level(), self.gp.scale, h, k_in)
-            batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
+            if self.config.path.rule == "travel" and lvl is not None and score_fn is None:
+                batch, tour = select_travel_batch(self.gp, acq, h, size, workspace=self.workspace, start=s,
+                                                  cost=self.config.path.cost(), allowed=allowed,
+                                                  candidates=self.config.path.candidates, along=self.config.path.along)
+            else:
+                batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
             kind = "adaptive" if self.iteration > 0 else "initial"
-        tour: Tour = plan_tour(batch.points, start=s)
+        if tour is None:
+            tour = plan_tour(batch.points, start=s)
         plan = Plan(points=tour.points, tour_length=tour.length, iteration=self.iteration, kind=kind, start=s, level=lvl)
         self._pending = _Pending(plan, batch)
         return plan

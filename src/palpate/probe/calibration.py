@@ -55,6 +55,10 @@ class Calibration:
         Number of calibration points fitted (0 for a nominal map).
     note:
         Free text (where and how it was measured).
+    lag_s:
+        The probe's filter lag, seconds: a reading belongs where the tip was this long
+        before it (:mod:`palpate.probe.lag`; the 50-sample average at 300 Hz gives
+        81.7 ms); NaN when not measured (the file key is optional).
     """
 
     coefficients: tuple[float, ...]
@@ -65,6 +69,7 @@ class Calibration:
     residual_max_m: float = math.nan
     n_points: int = 0
     note: str = field(default="", compare=False)
+    lag_s: float = math.nan
 
     def __post_init__(self) -> None:
         c = tuple(float(v) for v in self.coefficients)
@@ -81,6 +86,8 @@ class Calibration:
             raise CalibrationError(f"segment_counts must be positive, got {self.segment_counts!r}")
         if not (math.isfinite(self.segment_m) and self.segment_m > 0):
             raise CalibrationError(f"segment_m must be positive, got {self.segment_m!r}")
+        if not (math.isnan(self.lag_s) or (math.isfinite(self.lag_s) and self.lag_s >= 0)):
+            raise CalibrationError(f"lag_s must be a non-negative number of seconds (or NaN: not measured), got {self.lag_s!r}")
 
     @classmethod
     def nominal(cls) -> Calibration:
@@ -129,6 +136,7 @@ class Calibration:
             "residual_max_m": _or_none(self.residual_max_m),
             "n_points": d["n_points"],
             "note": d["note"],
+            "lag_s": _or_none(self.lag_s),
         }
 
     @classmethod
@@ -152,6 +160,7 @@ class Calibration:
                 residual_max_m=_or_nan(d.get("residual_max_m")),
                 n_points=int(d.get("n_points", 0)),
                 note=str(d.get("note", "")),
+                lag_s=_or_nan(d.get("lag_s")),
             )
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, CalibrationError):

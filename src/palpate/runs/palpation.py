@@ -8,7 +8,7 @@ it) before it counts.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from palpate.errors import RobotError
 from palpate.geometry import Workspace
 from palpate.gpas.session import Session
+from palpate.probe.lag import place_at_filter_centre
 from palpate.robot.safety import PalpationController, Sample, SampleSink
 
 __all__ = ["adaptive_palpation", "batch_points", "AdaptiveResult"]
@@ -51,6 +52,8 @@ def adaptive_palpation(
     spacing: float = 1e-3,
     sink: SampleSink | None = None,
     recorded: Sequence[Sample] = (),
+    lag: float = 0.0,
+    on_batch: Callable[[Session], None] | None = None,
 ) -> AdaptiveResult:
     """Run ``session`` to completion on the robot (thesis section 3.5).
 
@@ -59,6 +62,11 @@ def adaptive_palpation(
     m; pass every sample to ``sink`` (commit) as it is taken; then tell the session all
     of the batch's valid samples (in contact, inside the workspace) at their measured
     tissue positions, marking the plan complete.
+
+    ``lag`` (s): each batch's sample positions are moved back along its slide by this
+    much before they are told (the probe's filter lag,
+    :func:`palpate.probe.lag.place_at_filter_centre`); the log keeps the measured ones.
+    ``on_batch(session)`` is called after each batch is told.
 
     ``recorded``: samples already committed by an interrupted run (ordered by seq). They
     are replayed into the session batch by batch; a batch they cover only partly is
@@ -103,18 +111,25 @@ def adaptive_palpation(
             batch.extend(new)
         first_seq += len(pts)
         all_samples.extend(batch)
-        uv, vals = _valid(batch, session.workspace)
+        uv, vals = _valid(batch, session.workspace, lag)
         if len(uv) == 0:
             raise RobotError(f"batch {plan.iteration} produced no valid sample (no contact?)")
         session.tell(uv, vals, position=plan.points[-1], complete=True)
         batches += 1
+        if on_batch is not None:
+            on_batch(session)
     return AdaptiveResult(all_samples, batches, controller.path_length)
 
 
-def _valid(samples: Sequence[Sample], workspace: Workspace) -> tuple[F64, F64]:
+def _valid(samples: Sequence[Sample], workspace: Workspace, lag: float = 0.0) -> tuple[F64, F64]:
+    """The told positions and values of a batch: finite readings measured inside the
+    workspace, at their lag-corrected positions when those are inside too."""
     if not samples:
         return np.empty((0, 2)), np.empty(0)
     uv = np.asarray([s.uv for s in samples])
     v = np.asarray([s.value for s in samples])
     ok = np.isfinite(v) & workspace.contains(uv, tol=0.0)
+    if lag:
+        uv = place_at_filter_centre(np.asarray([s.t for s in samples]), uv, lag)
+        ok &= workspace.contains(uv, tol=0.0)
     return uv[ok], v[ok]

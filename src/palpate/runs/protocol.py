@@ -4,7 +4,9 @@ A 5.4 x 4.9 cm region on a silicone phantom lying tilted in the robot's frame; t
 is registered from four corner contacts; the probe slides in contact at 4 mm indentation
 and 5 mm/s, one sample per mm. The adaptive session starts from 16 points on a uniform
 grid and runs 20 batches of 10 (ILS-UCB, gamma = 0.5, alpha = 0.7); the raster's rows are
-2 mm apart. :func:`physical_session_config` is the protocol's session configuration;
+2 mm apart. Batches are chosen with the path the probe slides (:data:`PATH_RULE`; the
+thesis's points-only rule is ``path="points"``). :func:`physical_session_config` is the
+protocol's session configuration;
 :class:`PhantomPose` where the simulated phantom lies in the robot frame.
 """
 
@@ -18,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from palpate.errors import ConfigError
-from palpate.gpas.config import LevelConfig, ModelConfig, SessionConfig, gp_noise_for
+from palpate.gpas.config import LevelConfig, ModelConfig, PathConfig, SessionConfig, gp_noise_for
 from palpate.tissue.plane import TissuePlane
 
 __all__ = [
@@ -39,6 +41,10 @@ __all__ = [
     "NOISE",
     "POSITION_ERROR",
     "ROBOT_URL",
+    "PATH_RULE",
+    "OVERHEAD_S",
+    "CANDIDATES",
+    "FILTER_WINDOW",
     "PhantomPose",
     "PHANTOM_POSE",
     "region_corners",
@@ -74,6 +80,14 @@ NOISE = 0.05
 #: The simulated robot's RMS positioning error, m, and its URL.
 POSITION_ERROR = 1e-3
 ROBOT_URL = "sim://PSM1"
+#: How batches are chosen: ``"travel"`` (with the path the probe slides,
+#: :mod:`palpate.gpas.travel`) or the thesis's ``"points"``; the travel rule's cost per
+#: selected point, s, and the acquisition's best points a step may end at.
+PATH_RULE = "travel"
+OVERHEAD_S = 0.1
+CANDIDATES = 200
+#: The PALP probe's moving average, samples at 300 Hz (the simulated probe's in Table 3.2).
+FILTER_WINDOW = 50
 
 
 @dataclass(frozen=True)
@@ -123,11 +137,14 @@ def region_corners(width: float = WIDTH, height: float = HEIGHT) -> NDArray[np.f
     return np.array([(0.0, 0.0), (width, 0.0), (width, height), (0.0, height)], dtype=np.float64)
 
 
-def physical_session_config(*, iterations: int = ITERATIONS, noise: float = NOISE, seed: int = 0) -> SessionConfig:
+def physical_session_config(*, iterations: int = ITERATIONS, noise: float = NOISE, seed: int = 0,
+                            path: str = PATH_RULE) -> SessionConfig:
     """The session of the physical protocol: :data:`N_INITIAL` initial points on a uniform
     grid, ``iterations`` batches of :data:`BATCH_SIZE`, ILS-UCB with :data:`GAMMA`, boundary
     level :data:`ALPHA`; the GP's noise is :func:`palpate.gpas.config.gp_noise_for` of the
-    measurement noise ``noise`` (fraction of the range)."""
+    measurement noise ``noise`` (fraction of the range). ``path``: ``"travel"`` (default)
+    chooses each batch with the path the probe slides at :data:`SPEED`, sampling every
+    :data:`SPACING`; ``"points"`` is the thesis's rule."""
     return SessionConfig(
         algorithm="ils-ucb",
         gamma=GAMMA,
@@ -138,4 +155,6 @@ def physical_session_config(*, iterations: int = ITERATIONS, noise: float = NOIS
         model=ModelConfig(lengthscale=LENGTHSCALE, noise_std=gp_noise_for(noise)),
         level=LevelConfig(alpha=ALPHA),
         seed=seed,
+        path=PathConfig(rule=path, speed=SPEED, spacing=SPACING, overhead_s=OVERHEAD_S,  # type: ignore[arg-type]
+                        candidates=CANDIDATES),
     )

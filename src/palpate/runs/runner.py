@@ -27,6 +27,7 @@ from palpate.geometry import Shape, Workspace
 from palpate.gp.factory import make_model
 from palpate.gp.protocol import GridModel
 from palpate.gpas.session import Session
+from palpate.probe.lag import place_at_filter_centre
 from palpate.probe.sensor import Sensor, TissueProbe
 from palpate.robot.interface import Robot
 from palpate.robot.routines import Registration, raster_scan, register_tissue_plane
@@ -159,7 +160,7 @@ def open_world(spec: RunSpec, store: SessionStore | None = None) -> tuple[Simula
     robot = open_robot(spec.robot.url, **spec.robot.options())
     if not isinstance(robot, SimulatedRobot):
         raise ConfigError(f"{spec.robot.url!r} did not open a simulated robot")
-    probe = TissueProbe(robot, spec.phantom.plane(), tissue, seed=spec.probe.seed)
+    probe = TissueProbe(robot, spec.phantom.plane(), tissue, seed=spec.probe.seed, filter_window=spec.probe.filter_window)
     return robot, probe, shape
 
 
@@ -186,6 +187,7 @@ def drive(
     on_registered: Callable[[Registration, PalpationController], None] | None = None,
     stop_request: Callable[[], str | None] | None = None,
     region: Literal["commanded", "registered"] = "commanded",
+    on_batch: Callable[[Session, float], None] | None = None,
 ) -> RunOutcome:
     """Run ``spec`` on ``robot`` (entered, not yet enabled) with ``probe``.
 
@@ -199,6 +201,8 @@ def drive(
     and its grid must stay the one the log was recorded on) or the ``registered`` one
     (the corners projected on the registered plane). ``stop_request`` (returns a reason or
     None) is the controller's operator stop (:class:`palpate.robot.safety.PalpationController`).
+    ``on_batch(session, elapsed)`` is called after each adaptive batch with the robot
+    time, seconds, since the probe was lowered.
     """
     if not robot.enable():
         raise RobotError(f"robot_state: could not enable {robot.name}")
@@ -218,7 +222,9 @@ def drive(
     session: Session | None = None
     if spec.protocol == "adaptive":
         session = Session(ws, spec.session, gp=_gp(spec, ws))
-        out = adaptive_palpation(session, ctrl, depth=spec.depth, speed=spec.speed, spacing=spec.spacing, sink=sink, recorded=recorded)
+        out = adaptive_palpation(session, ctrl, depth=spec.depth, speed=spec.speed, spacing=spec.spacing, sink=sink, recorded=recorded,
+                                 lag=spec.probe.lag,
+                                 on_batch=None if on_batch is None else (lambda sess: on_batch(sess, robot.now() - t_start)))
         samples = out.samples
     else:
         new = raster_scan(ctrl, depth=spec.depth, row_spacing=spec.row_spacing, speed=spec.speed, spacing=spec.spacing,
@@ -348,11 +354,15 @@ def replay(store: SessionStore, session_id: str) -> Session:
         good = [r for r in batch if r.valid]
         if not good:
             break
+        uv = np.array([[r.u, r.v] for r in batch])
+        if spec.probe.lag:
+            uv = place_at_filter_centre(np.array([r.t for r in batch]), uv, spec.probe.lag)
+        keep = np.array([r.valid for r in batch]) & ws.contains(uv, tol=0.0)
         n_planned = len(slide_points(plan.points, spacing=spec.spacing, start=plan.start)[0])
         complete = len(batch) >= n_planned
         sess.tell(
-            np.array([[r.u, r.v] for r in good]),
-            np.array([r.value for r in good], dtype=np.float64),
+            uv[keep],
+            np.array([r.value for r, k in zip(batch, keep, strict=True) if k], dtype=np.float64),
             position=plan.points[-1],
             complete=complete,
         )

@@ -159,16 +159,30 @@ class RobotSpec:
 
 @dataclass(frozen=True)
 class ProbeSpec:
-    """The simulated probe: its noise ``seed``."""
+    """The probe: the simulated probe's noise ``seed`` and its moving average of
+    ``filter_window`` samples at 300 Hz (1: none; the PALP's is 50), and ``lag``, the
+    seconds each sample's position is moved back along the path before it is told or
+    mapped (:func:`palpate.probe.lag.place_at_filter_centre`; 0: uncorrected)."""
 
     seed: int = 0
+    filter_window: int = 1
+    lag: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)):
             raise ConfigError(f"ProbeSpec.seed must be an integer; got {self.seed!r}")
+        w = self.filter_window
+        if not (isinstance(w, int) and not isinstance(w, bool) and w >= 1):
+            raise ConfigError(f"ProbeSpec.filter_window must be an integer >= 1 samples; got {w!r}")
+        _positive("ProbeSpec", "lag", self.lag, zero=True)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"seed": self.seed}
+        d: dict[str, Any] = {"seed": self.seed}
+        if self.filter_window != 1:
+            d["filter_window"] = self.filter_window
+        if self.lag:
+            d["lag"] = self.lag
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ProbeSpec:

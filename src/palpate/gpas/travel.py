@@ -1,0 +1,268 @@
+"""Travel-aware batches: the batch and the path the probe will slide, chosen together.
+
+On a robot the probe slides in contact between the selected points and every
+along-path sample is told to the GP, so a point's worth is the information of the whole
+segment that reaches it, and its cost is the robot time of that segment.
+:func:`select_travel_batch` grows an open path from the probe's position one point at a
+time; each step it takes, among the acquisition's best ``candidates`` points, the one
+with the most information per second of robot time:
+
+``score(c) = I(segment e -> c) / (|c - e| / speed + overhead_s)``
+
+where ``e`` is the path's end so far. ``I`` is the boundary-weighted variance reduction
+``sum_g w(g) [s^2(g) - s^2_S(g)] / scale^2`` of the samples ``S`` the probe takes every
+``spacing`` along the segment (``c`` included), with the boundary weight
+``w(g) = exp(-(mu(g) - h)^2 / (2 (s(g)^2 + e^2)))`` (``e`` the GP's noise): grid points
+whose side of the level is still open count, settled ones do not.
+
+The variance-only updates (the mean is unchanged, as in
+:func:`palpate.gpas.planning.select_batch`) are computed in the local approximation
+``cov(a, b) ~ s(a) s(b) rho(a - b)`` (the posterior std times the kernel's correlation)
+over a window of three lengthscales around each sample: exact sequential conditioning on
+the fantasized samples under that covariance, at a cost independent of the number of
+samples the GP already holds. Candidates are ranked with the same approximation summed
+along the segment (one effective sample per lengthscale), then the chosen segment's
+samples are conditioned on one by one.
+
+The chosen order is the path, shortened by 2-opt reversals (:func:`two_opt`) where
+they help.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import fftconvolve
+
+from palpate.errors import ConfigError
+from palpate.geometry import Workspace, as_points
+from palpate.gp.protocol import GridModel
+from palpate.gpas.acquisition import Acquisition
+from palpate.gpas.planning import Batch, Tour, safe_argmax
+from palpate.paths import path_length
+
+__all__ = ["TravelCost", "select_travel_batch", "segment_samples", "two_opt"]
+
+F64 = NDArray[np.float64]
+
+#: Window radius of the local updates, in (largest) lengthscales.
+WINDOW_LENGTHSCALES = 3.0
+
+
+@dataclass(frozen=True)
+class TravelCost:
+    """The robot's time model: sliding ``speed`` m/s, one sample every ``spacing`` m,
+    and ``overhead_s`` seconds per selected point (the turn, the settle, and the price
+    that keeps the rule from taking a crowd of neighbours for free)."""
+
+    speed: float = 5e-3
+    spacing: float = 1e-3
+    overhead_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("speed", "spacing"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"TravelCost.{name} must be a positive number (SI units); got {v!r}")
+        if not (isinstance(self.overhead_s, int | float) and math.isfinite(self.overhead_s) and self.overhead_s >= 0):
+            raise ConfigError(f"TravelCost.overhead_s must be a non-negative number of seconds; got {self.overhead_s!r}")
+
+    def seconds(self, length: float, points: int) -> float:
+        """Robot time of ``length`` m of sliding through ``points`` selected points."""
+        return length / self.speed + points * self.overhead_s
+
+
+def segment_samples(a: F64, b: F64, spacing: float) -> F64:
+    """The samples (m, 2) the probe takes every ``spacing`` from ``a`` (excluded) to
+    ``b`` (included), as :func:`palpate.robot.safety.slide_points` places them."""
+    d = float(np.linalg.norm(b - a))
+    n = max(1, math.ceil(d / spacing - 1e-9))
+    t = np.arange(1, n + 1) / n
+    return a[None, :] + t[:, None] * (b - a)[None, :]
+
+
+class _LocalFantasy:
+    """Variance-only conditioning of the grid under ``cov(a, b) = s(a) s(b) rho(a - b)``,
+    each sample acting on a window of grid points around it."""
+
+    def __init__(self, gp: GridModel, workspace: Workspace) -> None:
+        self.ws = workspace
+        self.nx, self.ny = workspace.nx, workspace.ny
+        x0, y0, _, _ = workspace.bounds
+        self.x0, self.y0 = x0, y0
+        self.dx, self.dy = workspace.width / self.nx, workspace.height / self.ny
+        self.kernel = gp.hyper.make_kernel()
+        ls = gp.hyper.lengthscale
+        self.ls = float(max(ls) if isinstance(ls, tuple | list) else ls)
+        r = WINDOW_LENGTHSCALES * self.ls
+        self.rx, self.ry = int(math.ceil(r / self.dx)), int(math.ceil(r / self.dy))
+        self.s0 = np.sqrt(np.maximum(np.asarray(gp.grid_variance, dtype=np.float64), 0.0))
+        self.var = self.s0 ** 2
+        self.noise2 = max((gp.hyper.noise_std * gp.scale) ** 2, 1e-12 * float(self.var.max() + 1e-300))
+        self.grid = np.asarray(workspace.grid)
+        self.rows = np.zeros((64, len(self.var)))
+        self.m = 0
+
+    def node(self, x: F64) -> int:
+        """The grid index of the cell holding ``x`` (2,) m."""
+        return int(self.nodes(x[None, :])[0])
+
+    def nodes(self, P: F64) -> NDArray[np.intp]:
+        """The grid indices (m,) of the cells holding ``P`` (m, 2) m."""
+        ix = np.clip(((P[:, 0] - self.x0) / self.dx).astype(np.intp), 0, self.nx - 1)
+        iy = np.clip(((P[:, 1] - self.y0) / self.dy).astype(np.intp), 0, self.ny - 1)
+        return iy * self.nx + ix
+
+    def window(self, j: int) -> NDArray[np.intp]:
+        iy, ix = divmod(j, self.nx)
+        xs = np.arange(max(0, ix - self.rx), min(self.nx, ix + self.rx + 1))
+        ys = np.arange(max(0, iy - self.ry), min(self.ny, iy + self.ry + 1))
+        return (ys[:, None] * self.nx + xs[None, :]).ravel()
+
+    def add(self, x: F64) -> None:
+        """Condition on one noisy sample at the grid node of ``x`` (2,) m (samples are
+        snapped to nodes, so the updates stay one consistent conditioning)."""
+        j = self.node(x)
+        win = self.window(j)
+        if self.m >= len(self.rows):
+            self.rows = np.vstack([self.rows, np.zeros_like(self.rows)])
+        sx = self.s0[j]
+        c = self.s0[win] * sx * self.kernel(self.grid[win], self.grid[j][None, :])[:, 0]
+        wx = self.rows[: self.m, j]
+        nz = np.flatnonzero(wx)
+        if len(nz):
+            c = c - self.rows[np.ix_(nz, win)].T @ wx[nz]
+        d = math.sqrt(float(self.var[j]) + self.noise2)
+        row = c / d
+        self.rows[self.m, win] = row
+        self.var[win] = np.maximum(self.var[win] - row * row, 0.0)
+        self.m += 1
+
+    def info_field(self, weight: F64) -> F64:
+        """The information (N,) one sample at each grid point would give, in the local
+        approximation: ``s^2(x) / (s^2(x) + e^2) * sum_g w(g) s^2(g) rho^2(g - x)``."""
+        ox = np.arange(-self.rx, self.rx + 1) * self.dx
+        oy = np.arange(-self.ry, self.ry + 1) * self.dy
+        off = np.column_stack([np.repeat(ox[None, :], len(oy), 0).ravel(), np.repeat(oy[:, None], len(ox), 1).ravel()])
+        rho2 = (self.kernel(off, np.zeros((1, 2)))[:, 0] ** 2).reshape(len(oy), len(ox))
+        field = fftconvolve((weight * self.var).reshape(self.ny, self.nx), rho2, mode="same").ravel()
+        return self.var / (self.var + self.noise2) * np.maximum(field, 0.0)
+
+
+def select_travel_batch(
+    gp: GridModel,
+    acquisition: Acquisition,
+    level: float,
+    size: int,
+    *,
+    workspace: Workspace,
+    start: F64 | None,
+    cost: TravelCost | None = None,
+    allowed: NDArray[np.bool_] | None = None,
+    candidates: int = 64,
+    along: float = 1.0,
+) -> tuple[Batch, Tour]:
+    """A batch of ``size`` grid candidates and the open path from ``start`` (2,) m (the
+    lower-left corner when None) through them, chosen together (module docstring).
+
+    ``acquisition`` and ``level`` rank the ``candidates`` points a step may end at;
+    ``along`` weighs the along-path samples against the point itself (1: one effective
+    sample per lengthscale of path);
+    ``allowed`` (N,) masks candidates that may be chosen. Returns the
+    :class:`~palpate.gpas.planning.Batch` (no reusable fantasy: the along-path samples
+    are told with the points) and its :class:`~palpate.gpas.planning.Tour`.
+    """
+    if gp.grid is None:
+        raise ConfigError("select_travel_batch needs a GP with a candidate grid")
+    N = gp.n_grid
+    if N != workspace.nx * workspace.ny:
+        raise ConfigError(f"the GP's grid has {N} points but the workspace {workspace.nx} x {workspace.ny}")
+    if not (isinstance(size, int | np.integer) and size >= 1):
+        raise ConfigError(f"batch size must be an integer >= 1; got {size!r}")
+    if not (isinstance(candidates, int | np.integer) and candidates >= 1):
+        raise ConfigError(f"candidates must be an integer >= 1; got {candidates!r}")
+    cost = cost or TravelCost()
+    mask = np.ones(N, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool).copy()
+    if size > int(mask.sum()):
+        raise ConfigError(f"batch size {size} exceeds the {int(mask.sum())} candidates that may still be chosen")
+    s = np.array(workspace.origin, dtype=np.float64) if start is None else as_points(start, name="start")[0]
+    mu = np.asarray(gp.grid_mean, dtype=np.float64)
+    scale = gp.scale
+    fan = _LocalFantasy(gp, workspace)
+    eta = along * min(1.0, cost.spacing / fan.ls)
+    grid = np.asarray(gp.grid)
+    end = s
+    chosen: list[int] = []
+    for _ in range(size):
+        scores = acquisition(mu, np.sqrt(fan.var), level=level, scale=scale)
+        scores = np.where(mask & np.isfinite(scores), scores, -np.inf)
+        k = min(int(candidates), int(np.isfinite(scores).sum()))
+        if k < 1:
+            safe_argmax(scores, mask)  # raises NumericalFailure: nothing finite to choose
+        top = np.argpartition(-scores, k - 1)[:k]
+        threshold = float(scores[top].min())
+        everywhere = acquisition(mu, np.sqrt(fan.var), level=level, scale=scale)
+        gain = np.maximum(np.where(np.isfinite(everywhere), everywhere, -np.inf) - threshold, 0.0)
+        value, dist = _segment_values(end, grid[top], gain, fan, cost.spacing, eta)
+        t = dist / cost.speed + cost.overhead_s
+        ratio = np.where(t > 0, value / np.where(t > 0, t, 1.0), value * 1e12)
+        best_i = int(top[int(np.argmax(ratio))])
+        for p in segment_samples(end, grid[best_i], cost.spacing):
+            fan.add(p)
+        chosen.append(best_i)
+        mask[best_i] = False
+        end = grid[best_i]
+    idx = np.asarray(chosen, dtype=np.intp)
+    order = two_opt(np.asarray(grid[idx]), s)
+    idx = idx[order]
+    pts = np.asarray(grid[idx])
+    batch = Batch(points=pts, indices=idx, fantasy=None)
+    return batch, Tour(np.arange(len(idx), dtype=np.intp), pts, s, path_length(pts, start=s))
+
+
+def _segment_values(end: F64, targets: F64, gain: F64, fan: _LocalFantasy, spacing: float,
+                    eta: float) -> tuple[F64, F64]:
+    """For each target (k, 2): the gain of sliding there from ``end`` (``eta`` times the
+    gains at the along-path samples plus the target's own) and the distance (k,) m."""
+    delta = targets - end[None, :]
+    dist = np.hypot(delta[:, 0], delta[:, 1])
+    n = np.maximum(1, np.ceil(dist / spacing - 1e-9).astype(np.intp))
+    owner = np.repeat(np.arange(len(targets)), n)
+    first = np.concatenate([[0], np.cumsum(n)[:-1]])
+    step = np.arange(len(owner)) - first[owner] + 1
+    frac = step / n[owner]
+    pts = end[None, :] + frac[:, None] * delta[owner]
+    g = gain[fan.nodes(pts)]
+    last = first + n - 1
+    along = np.add.reduceat(g, first) - g[last]
+    return eta * along + g[last] + 1e-12, dist
+
+
+def two_opt(points: F64, start: F64, *, rounds: int = 20) -> NDArray[np.intp]:
+    """An order (k,) of ``points`` (k, 2) for the open path from ``start`` (2,): the
+    given order improved by 2-opt reversals until none shortens it (or ``rounds``)."""
+    P = np.vstack([start[None, :], points])
+    seq = list(range(1, len(P)))
+    k = len(seq)
+
+    def d(a: int, b: int) -> float:
+        return float(np.hypot(*(P[a] - P[b])))
+
+    for _ in range(rounds):
+        better = False
+        for i in range(k - 1):
+            a = 0 if i == 0 else seq[i - 1]
+            for j in range(i + 1, k):
+                b, c = seq[i], seq[j]
+                after = seq[j + 1] if j + 1 < k else None
+                old = d(a, b) + (d(c, after) if after is not None else 0.0)
+                new = d(a, c) + (d(b, after) if after is not None else 0.0)
+                if new < old - 1e-12:
+                    seq[i : j + 1] = seq[i : j + 1][::-1]
+                    better = True
+        if not better:
+            break
+    return np.asarray(seq, dtype=np.intp) - 1
