@@ -10,7 +10,14 @@ import pytest
 from palpate.errors import CalibrationError, ConfigError, DataError
 from palpate.geometry import Shape, Workspace
 from palpate.probe.calibration import Calibration
-from palpate.probe.lag import FILTER_LAG_S, edge_positions, filter_lag, pass_lag, place_at_filter_centre, shift_back
+from palpate.probe.lag import (
+    FILTER_LAG_S,
+    edge_positions,
+    filter_lag,
+    pass_lag,
+    place_at_filter_centre,
+    shift_back,
+)
 from palpate.probe.sensor import TissueProbe
 from palpate.robot import PalpationController, SafetyLimits, SimulatedRobot
 from palpate.robot.routines import register_tissue_plane
