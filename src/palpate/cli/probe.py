@@ -41,15 +41,20 @@ def probe_group() -> None:
     show_default=True,
     help="Noise estimator window (local quadratic fit), samples.",
 )
+@click.option(
+    "--speed-mm-s", type=Quantity("mm/s", min=0, min_open=True, metavar="MM/S"), default=None,
+    help="The sweeps' sliding speed, mm/s: the measured filter lag is then also given in ms.",
+)
 @json_option("Print one JSON object instead of tables.")
 def characterize_cmd(
     files: tuple[str, ...],
     um_per_unit: float | None,
     trim_mm: float,
     noise_window: int,
+    speed_mm_s: float | None,
     as_json: bool,
 ) -> None:
-    """Noise, sensitivity, SNR and hysteresis of recorded traces.
+    """Noise, sensitivity, SNR, hysteresis and the filter lag of recorded traces.
 
     FILES are dVRK sweeps (value,x_m,...,r33; two files in opposite directions give the
     hysteresis) or palpate probe recordings (from `probe stream --record`); a shipped
@@ -99,8 +104,13 @@ def characterize_cmd(
             "trim_mm": trim_mm,
             "noise_window": noise_window,
         }
+        lag = _sweep_lag_entry(sweeps, trim_mm * 1e-3, speed_mm_s)
+        if lag is not None:
+            out["dvrk"]["lag"] = lag
         if not as_json:
             _print_sweeps(console, rep, factor, assumed)
+            if lag is not None:
+                _print_lag(console, lag)
     for f in recs:
         rec = read_recording(f)
         d = rec.columns["deflection_m"]
@@ -127,6 +137,53 @@ def characterize_cmd(
             console.print(t)
     if as_json:
         click.echo(json.dumps(out, indent=2, default=float))
+
+
+def _sweep_lag_entry(sweeps: list[str], trim_m: float, speed_mm_s: float | None) -> dict[str, Any] | None:
+    """The filter lag measured on two opposite sweep files (None for any other number)."""
+    if len(sweeps) != 2:
+        return None
+    from palpate.errors import DataError
+    from palpate.probe.characterize import sweep_lag
+    from palpate.probe.recording import read_dvrk_sweep
+
+    try:
+        lag = sweep_lag([read_dvrk_sweep(f) for f in sweeps], trim_m=trim_m)
+    except DataError as exc:
+        return {"error": str(exc)}
+    p = lag.passes
+    entry: dict[str, Any] = {
+        "distance_mm": p.distance_m * 1e3,
+        "samples": lag.samples,
+        "correlation": p.correlation,
+        "edge_distance_mm": p.edge_distance_m * 1e3,
+        "edges_apart_mm": p.edges_before * 1e3,
+        "edges_apart_corrected_mm": p.edges_after * 1e3,
+        "edges_apart_edge_corrected_mm": p.edges_after_edge * 1e3,
+        "rows": lag.rows,
+        "filter_ms": lag.filter_s * 1e3,
+    }
+    if speed_mm_s is not None:
+        entry["lag_ms"] = p.distance_m * 1e3 / speed_mm_s * 1e3
+    return entry
+
+
+def _print_lag(console: Any, lag: dict[str, Any]) -> None:
+    if "error" in lag:
+        console.print(f"filter lag: not measured ({lag['error']})")
+        return
+    ms = f" = {lag['lag_ms']:.1f} ms at the given speed" if "lag_ms" in lag else ""
+    console.print(
+        f"filter lag (forward vs backward, mean of {lag['rows']} rows over the inclusion): "
+        f"{lag['distance_mm']:.3f} mm = {lag['samples']:.2f} samples{ms} by cross-correlation "
+        f"(r = {lag['correlation']:.2f}); {lag['edge_distance_mm']:.3f} mm from the edges; "
+        f"the filter's own: {lag['filter_ms']:.1f} ms (50 samples at 300 Hz)"
+    )
+    console.print(
+        f"inclusion edges, forward vs backward: {lag['edges_apart_mm']:.2f} mm apart; "
+        f"{lag['edges_apart_corrected_mm']:.2f} mm after the cross-correlation's correction, "
+        f"{lag['edges_apart_edge_corrected_mm']:.2f} mm after the edges'"
+    )
 
 
 def _print_sweeps(console: Any, rep: Any, factor: float, assumed: bool) -> None:

@@ -7,6 +7,7 @@ reads off a ruler); :func:`palpate.cli.options.mm` is the one place they become 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -64,6 +65,21 @@ def _ack_printer(enabled: bool) -> Any:
     return ack
 
 
+def _lag_seconds(text: str, window: int) -> float:
+    """``--lag``: ms, or ``filter`` (the moving average's own lag)."""
+    from palpate.probe.lag import filter_lag
+
+    if text.strip().lower() == "filter":
+        return filter_lag(50 if window == 1 else window)  # a real probe: the PALP's 50 samples
+    try:
+        ms = float(text)
+    except ValueError:
+        raise click.BadParameter(f"expected milliseconds or 'filter'; got {text!r}", param_hint="--lag") from None
+    if not (math.isfinite(ms) and ms >= 0):
+        raise click.BadParameter(f"must be a non-negative number of ms; got {text!r}", param_hint="--lag")
+    return ms * 1e-3
+
+
 @session_group.command("run")
 @_db_option
 @click.option("--protocol", type=click.Choice(["adaptive", "raster"]), default="adaptive", show_default=True,
@@ -89,6 +105,11 @@ def _ack_printer(enabled: bool) -> Any:
 @click.option("--ack", is_flag=True, hidden=True, help="Print 'ack SEQ' after each commit.")
 @click.option("--live", is_flag=True, help="Serve a live view with a stop button on 127.0.0.1 (the [live] extra).")
 @click.option("--live-port", type=click.IntRange(0, 65535), default=0, show_default=True, help="Port of the live view (0: any free one).")
+@click.option("--probe-filter", type=click.IntRange(min=1), default=1, show_default=True,
+              help="The simulated probe's moving average, samples at 300 Hz (50 on the PALP; 1: none).")
+@click.option("--lag", "lag", default="0", show_default=True, metavar="MS|filter",
+              help="Move each sample back along the path by the probe's lag before it is told: ms, or 'filter' "
+                   "for the moving average's own ((window - 1) / 600 Hz; 81.7 ms for 50 samples).")
 def run_cmd(
     db: Path,
     protocol: str,
@@ -116,6 +137,8 @@ def run_cmd(
     overrides: tuple[str, ...],
     live: bool,
     live_port: int,
+    probe_filter: int,
+    lag: str,
     **method: Any,
 ) -> None:
     """Start a palpation session (the thesis's physical protocol by default) and run it.
@@ -140,7 +163,8 @@ def run_cmd(
     config = method_session_config(**method, base=base, overrides=overrides)
     spec = run_spec(config, seed=seed, protocol=protocol, width=mm(width_mm), height=mm(height_mm), nx=grid, ny=grid,
                     tissue=tissue, robot={"url": robot, "position_error": mm(position_error_mm), "seed": seed},
-                    probe={"seed": seed}, depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
+                    probe={"seed": seed, "filter_window": probe_filter, "lag": _lag_seconds(lag, probe_filter)},
+                    depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
     with _open(db) as store:
         sid = start_run(store, spec, session_id=session_id)
         click.echo(f"session {sid}")

@@ -76,8 +76,10 @@ class TravelCost:
 
 
 def segment_samples(a: F64, b: F64, spacing: float) -> F64:
-    """The samples (m, 2) the probe takes every ``spacing`` from ``a`` (excluded) to
-    ``b`` (included), as :func:`palpate.robot.safety.slide_points` places them."""
+    """The fantasized samples (m, 2) of the slide from ``a`` (excluded) to ``b``
+    (included): the segment divided evenly into the fewest steps of at most ``spacing``
+    (the probe's own samples, :func:`palpate.robot.safety.slide_points`, are as many
+    or one more, ``spacing`` apart)."""
     d = float(np.linalg.norm(b - a))
     n = max(1, math.ceil(d / spacing - 1e-9))
     t = np.arange(1, n + 1) / n
@@ -226,7 +228,8 @@ def select_travel_batch(
 def _segment_values(end: F64, targets: F64, gain: F64, fan: _LocalFantasy, spacing: float,
                     eta: float) -> tuple[F64, F64]:
     """For each target (k, 2): the gain of sliding there from ``end`` (``eta`` times the
-    gains at the along-path samples plus the target's own) and the distance (k,) m."""
+    gains at the along-path samples, the segment divided evenly into steps of at most
+    ``spacing``, plus the target's own) and the distance (k,) m."""
     delta = targets - end[None, :]
     dist = np.hypot(delta[:, 0], delta[:, 1])
     n = np.maximum(1, np.ceil(dist / spacing - 1e-9).astype(np.intp))
