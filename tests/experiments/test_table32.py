@@ -26,6 +26,6 @@ def test_ils_ucb_beats_the_raster_with_10x_fewer_points_and_less_time() -> None:
         # Travel-aware batches: the same selected points, a shorter slide.
         assert travel.selected[0] == 216
         assert travel.time_s[0] < ils.time_s[0], tumor
-        # Error against robot time: one point per batch, ending at the run's result.
-        assert len(travel.curves[0]) == 20 and travel.curves[0][-1][1] == pytest.approx(travel.errors[0])
+        # Error against robot time: a point per batch (the initial design too once it has contrast).
+        assert len(travel.curves[0]) >= 20 and travel.curves[0][-1][1] == pytest.approx(travel.errors[0])
         assert [t for t, _ in travel.curves[0]] == sorted(t for t, _ in travel.curves[0])
