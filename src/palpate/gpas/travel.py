@@ -31,6 +31,7 @@ they help.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,27 @@ def segment_samples(a: F64, b: F64, spacing: float) -> F64:
     return a[None, :] + t[:, None] * (b - a)[None, :]
 
 
+_scratch = threading.local()
+
+
+def _rows_buffer(n_grid: int, *, grow: bool = False) -> F64:
+    """A zeroed (rows, ``n_grid``) buffer for the fantasy's factor rows, reused between
+    batches of the same thread (a fresh 20 MB array costs more in page faults than the
+    whole batch's arithmetic); ``grow`` doubles it, keeping its rows."""
+    buf = getattr(_scratch, "buf", None)
+    used = getattr(_scratch, "used", 0)
+    if buf is None or buf.shape[1] != n_grid:
+        buf, used = np.zeros((256, n_grid)), 0
+    elif grow:
+        buf, used = np.vstack([buf, np.zeros_like(buf)]), 0
+    else:
+        buf[:used] = 0.0
+        used = 0
+    _scratch.buf = buf
+    _scratch.used = len(buf) if grow else used
+    return buf
+
+
 class _LocalFantasy:
     """Variance-only conditioning of the grid under ``cov(a, b) = s(a) s(b) rho(a - b)``,
     each sample acting on a window of grid points around it."""
@@ -105,7 +127,7 @@ class _LocalFantasy:
         self.var = self.s0 ** 2
         self.noise2 = max((gp.hyper.noise_std * gp.scale) ** 2, 1e-12 * float(self.var.max() + 1e-300))
         self.grid = np.asarray(workspace.grid)
-        self.rows = np.zeros((64, len(self.var)))
+        self.rows = _rows_buffer(len(self.var))
         self.m = 0
 
     def node(self, x: F64) -> int:
@@ -130,7 +152,7 @@ class _LocalFantasy:
         j = self.node(x)
         win = self.window(j)
         if self.m >= len(self.rows):
-            self.rows = np.vstack([self.rows, np.zeros_like(self.rows)])
+            self.rows = _rows_buffer(len(self.var), grow=True)
         sx = self.s0[j]
         c = self.s0[win] * sx * self.kernel(self.grid[win], self.grid[j][None, :])[:, 0]
         wx = self.rows[: self.m, j]
@@ -142,6 +164,7 @@ class _LocalFantasy:
         self.rows[self.m, win] = row
         self.var[win] = np.maximum(self.var[win] - row * row, 0.0)
         self.m += 1
+        _scratch.used = max(getattr(_scratch, "used", 0), self.m)
 
     def info_field(self, weight: F64) -> F64:
         """The information (N,) one sample at each grid point would give, in the local
@@ -199,15 +222,15 @@ def select_travel_batch(
     end = s
     chosen: list[int] = []
     for _ in range(size):
-        scores = acquisition(mu, np.sqrt(fan.var), level=level, scale=scale)
-        scores = np.where(mask & np.isfinite(scores), scores, -np.inf)
+        everywhere = acquisition(mu, np.sqrt(fan.var), level=level, scale=scale)
+        finite = np.isfinite(everywhere)
+        scores = np.where(mask & finite, everywhere, -np.inf)
         k = min(int(candidates), int(np.isfinite(scores).sum()))
         if k < 1:
             safe_argmax(scores, mask)  # raises NumericalFailure: nothing finite to choose
         top = np.argpartition(-scores, k - 1)[:k]
         threshold = float(scores[top].min())
-        everywhere = acquisition(mu, np.sqrt(fan.var), level=level, scale=scale)
-        gain = np.maximum(np.where(np.isfinite(everywhere), everywhere, -np.inf) - threshold, 0.0)
+        gain = np.maximum(np.where(finite, everywhere, -np.inf) - threshold, 0.0)
         value, dist = _segment_values(end, grid[top], gain, fan, cost.spacing, eta)
         t = dist / cost.speed + cost.overhead_s
         ratio = np.where(t > 0, value / np.where(t > 0, t, 1.0), value * 1e12)
@@ -248,11 +271,12 @@ def two_opt(points: F64, start: F64, *, rounds: int = 20) -> NDArray[np.intp]:
     """An order (k,) of ``points`` (k, 2) for the open path from ``start`` (2,): the
     given order improved by 2-opt reversals until none shortens it (or ``rounds``)."""
     P = np.vstack([start[None, :], points])
+    D = np.hypot(P[:, None, 0] - P[None, :, 0], P[:, None, 1] - P[None, :, 1]).tolist()
     seq = list(range(1, len(P)))
     k = len(seq)
 
     def d(a: int, b: int) -> float:
-        return float(np.hypot(*(P[a] - P[b])))
+        return D[a][b]
 
     for _ in range(rounds):
         better = False
