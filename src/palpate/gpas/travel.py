@@ -1,28 +1,28 @@
 """Travel-aware batches: the batch and the path the probe will slide, chosen together.
 
 On a robot the probe slides in contact between the selected points and every
-along-path sample is told to the GP, so a point's worth is the information of the whole
-segment that reaches it, and its cost is the robot time of that segment.
+along-path sample is told to the GP, so a point's worth is that of the whole segment
+that reaches it, and its cost is the robot time of that segment.
 :func:`select_travel_batch` grows an open path from the probe's position one point at a
 time; each step it takes, among the acquisition's best ``candidates`` points, the one
-with the most information per second of robot time:
+with the most value per second of robot time:
 
-``score(c) = I(segment e -> c) / (|c - e| / speed + overhead_s)``
+``score(c) = [eta * sum_{s in segment e -> c} g(s) + g(c)] / (|c - e| / speed + overhead_s)``
 
-where ``e`` is the path's end so far. ``I`` is the boundary-weighted variance reduction
-``sum_g w(g) [s^2(g) - s^2_S(g)] / scale^2`` of the samples ``S`` the probe takes every
-``spacing`` along the segment (``c`` included), with the boundary weight
-``w(g) = exp(-(mu(g) - h)^2 / (2 (s(g)^2 + e^2)))`` (``e`` the GP's noise): grid points
-whose side of the level is still open count, settled ones do not.
+where ``e`` is the path's end so far, the ``s`` are the samples the probe takes every
+``spacing`` along the segment, and ``g(x) = max(0, a(x) - a_k)`` is the acquisition's
+excess over the ``k``-th best candidate's score (``k = candidates``): a sample is worth
+what the acquisition would pay to put a point there, in its own units. ``eta = along *
+spacing / lengthscale`` counts one effective sample per lengthscale of path.
 
-The variance-only updates (the mean is unchanged, as in
-:func:`palpate.gpas.planning.select_batch`) are computed in the local approximation
-``cov(a, b) ~ s(a) s(b) rho(a - b)`` (the posterior std times the kernel's correlation)
-over a window of three lengthscales around each sample: exact sequential conditioning on
-the fantasized samples under that covariance, at a cost independent of the number of
-samples the GP already holds. Candidates are ranked with the same approximation summed
-along the segment (one effective sample per lengthscale), then the chosen segment's
-samples are conditioned on one by one.
+After each pick, the chosen segment's samples are fantasized with variance-only updates
+(the mean is unchanged, as in :func:`palpate.gpas.planning.select_batch`), so the next
+step's acquisition sees them. The updates use the local approximation ``cov(a, b) ~
+s(a) s(b) rho(a - b)`` (the posterior std times the kernel's correlation) over a window
+of three lengthscales around each sample, with the samples snapped to grid nodes: an
+exact sequential conditioning under that covariance, at a cost independent of how many
+samples the GP already holds (exact before any data, tested against the GP's own
+fantasy).
 
 The chosen order is the path, shortened by 2-opt reversals (:func:`two_opt`) where
 they help.
@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import fftconvolve
 
 from palpate.errors import ConfigError
 from palpate.geometry import Workspace, as_points
@@ -166,15 +165,6 @@ class _LocalFantasy:
         self.m += 1
         _scratch.used = max(getattr(_scratch, "used", 0), self.m)
 
-    def info_field(self, weight: F64) -> F64:
-        """The information (N,) one sample at each grid point would give, in the local
-        approximation: ``s^2(x) / (s^2(x) + e^2) * sum_g w(g) s^2(g) rho^2(g - x)``."""
-        ox = np.arange(-self.rx, self.rx + 1) * self.dx
-        oy = np.arange(-self.ry, self.ry + 1) * self.dy
-        off = np.column_stack([np.repeat(ox[None, :], len(oy), 0).ravel(), np.repeat(oy[:, None], len(ox), 1).ravel()])
-        rho2 = (self.kernel(off, np.zeros((1, 2)))[:, 0] ** 2).reshape(len(oy), len(ox))
-        field = fftconvolve((weight * self.var).reshape(self.ny, self.nx), rho2, mode="same").ravel()
-        return self.var / (self.var + self.noise2) * np.maximum(field, 0.0)
 
 
 def select_travel_batch(
