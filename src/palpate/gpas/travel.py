@@ -10,7 +10,8 @@ with the most value per second of robot time:
 ``score(c) = [eta * sum_{s in segment e -> c} g(s) + g(c)] / (|c - e| / speed + overhead_s)``
 
 where ``e`` is the path's end so far, the ``s`` are the samples the probe takes every
-``spacing`` along the segment, and ``g(x) = max(0, a(x) - a_k)`` is the acquisition's
+``spacing`` along the segment (those within ``spacing`` of the region's border count for
+nothing: positioning error may put them outside it), and ``g(x) = max(0, a(x) - a_k)`` is the acquisition's
 excess over the ``k``-th best candidate's score (``k = candidates``): a sample is worth
 what the acquisition would pay to put a point there, in its own units. ``eta = along *
 spacing / lengthscale`` counts one effective sample per lengthscale of path.
@@ -242,7 +243,10 @@ def _segment_values(end: F64, targets: F64, gain: F64, fan: _LocalFantasy, spaci
                     eta: float) -> tuple[F64, F64]:
     """For each target (k, 2): the gain of sliding there from ``end`` (``eta`` times the
     gains at the along-path samples, the segment divided evenly into steps of at most
-    ``spacing``, plus the target's own) and the distance (k,) m."""
+    ``spacing``, plus the target's own) and the distance (k,) m. Along-path samples
+    within ``spacing`` of the region's border count for nothing: a robot's positioning
+    error can put them outside it, where they are not told (a path hugging the border
+    could otherwise leave a batch without a valid sample)."""
     delta = targets - end[None, :]
     dist = np.hypot(delta[:, 0], delta[:, 1])
     n = np.maximum(1, np.ceil(dist / spacing - 1e-9).astype(np.intp))
@@ -252,7 +256,10 @@ def _segment_values(end: F64, targets: F64, gain: F64, fan: _LocalFantasy, spaci
     frac = step / n[owner]
     pts = end[None, :] + frac[:, None] * delta[owner]
     g = gain[fan.nodes(pts)]
+    x0, y0, x1, y1 = fan.ws.bounds
+    near_edge = (pts[:, 0] < x0 + spacing) | (pts[:, 0] > x1 - spacing) | (pts[:, 1] < y0 + spacing) | (pts[:, 1] > y1 - spacing)
     last = first + n - 1
+    g = np.where(near_edge & (np.arange(len(g)) != last[owner]), 0.0, g)
     along = np.add.reduceat(g, first) - g[last]
     return eta * along + g[last] + 1e-12, dist
 
