@@ -42,6 +42,7 @@ from palpate.gpas.levels import LevelRule, PlateauLevel, make_level_rule
 from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
 from palpate.gpas.snapshot import Level, Posterior
+from palpate.gpas.travel import select_travel_batch
 
 __all__ = ["Session", "Plan", "WHOLE_GRID_POINTS"]
 
@@ -291,6 +292,7 @@ class Session:
             raise ConfigError(f"the session is complete ({self.config.iterations} iterations); nothing to ask")
         s = self.position if start is None else as_points(start, name="start")[0]
         batch: Batch | None
+        tour: Tour | None = None
         lvl: float | None = None
         extra = None
         if self.iteration > self.config.iterations and (lvl0 := self._level_or_none()) is not None:
@@ -334,9 +336,15 @@ class Session:
                 score_fn = coverage_score(base, self.mean_for_level(), self.workspace, h, radius=cov.min_radius,
                                           bound=cov.bound, per_batch=cov.per_batch,
                                           level_std=float(self.level_estimate().std or 0.0))
-            batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
+            if self.config.path.rule == "travel" and lvl is not None and score_fn is None:
+                batch, tour = select_travel_batch(self.gp, acq, h, size, workspace=self.workspace, start=s,
+                                                  cost=self.config.path.cost(), allowed=allowed,
+                                                  candidates=self.config.path.candidates, along=self.config.path.along)
+            else:
+                batch = select_batch(self.gp, acq, h, size, allowed=allowed, score_fn=score_fn)
             kind = "adaptive" if self.iteration > 0 else "initial"
-        tour: Tour = plan_tour(batch.points, start=s)
+        if tour is None:
+            tour = plan_tour(batch.points, start=s)
         plan = Plan(points=tour.points, tour_length=tour.length, iteration=self.iteration, kind=kind, start=s, level=lvl)
         self._pending = _Pending(plan, batch)
         return plan

@@ -173,12 +173,18 @@ class RobotSpec:
 class ProbeSpec:
     """The probe: its ``url`` (``sim://``: the simulated probe reading the simulated
     tissue, with noise ``seed``; ``serial:///dev/ttyACM0`` or any pyserial URL: the PALP
-    probe) and the path of its ``calibration`` file (JSON,
-    :meth:`palpate.probe.calibration.Calibration.save`; None: the nominal map)."""
+    probe), the path of its ``calibration`` file (JSON,
+    :meth:`palpate.probe.calibration.Calibration.save`; None: the nominal map), the
+    simulated probe's moving average of ``filter_window`` samples at 300 Hz (1: none; the
+    PALP's is 50), and ``lag``, the seconds each sample's position is moved back along the
+    path before it is told or mapped (:func:`palpate.probe.lag.place_at_filter_centre`;
+    0: uncorrected)."""
 
     seed: int = 0
     url: str = "sim://"
     calibration: str | None = None
+    filter_window: int = 1
+    lag: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)):
@@ -189,6 +195,10 @@ class ProbeSpec:
             raise ConfigError(f"ProbeSpec.calibration must be a file path or None; got {self.calibration!r}")
         if self.simulated and self.calibration is not None:
             raise ConfigError("the simulated probe (sim://) takes no calibration file; it is for a PALP on a serial port")
+        w = self.filter_window
+        if not (isinstance(w, int) and not isinstance(w, bool) and w >= 1):
+            raise ConfigError(f"ProbeSpec.filter_window must be an integer >= 1 samples; got {w!r}")
+        _positive("ProbeSpec", "lag", self.lag, zero=True)
 
     @property
     def simulated(self) -> bool:
@@ -201,6 +211,10 @@ class ProbeSpec:
             d["url"] = self.url
         if self.calibration is not None:
             d["calibration"] = self.calibration
+        if self.filter_window != 1:
+            d["filter_window"] = self.filter_window
+        if self.lag:
+            d["lag"] = self.lag
         return d
 
     @classmethod
