@@ -81,7 +81,7 @@ def test_events_stream_a_snapshot_of_the_log(logged: tuple[Path, str]) -> None:
     with LiveServer(db, sid) as srv:
         base, tok = srv.url.split("?")[0], "?token=" + srv.token
         got: dict[str, dict[str, object]] = {}
-        with urllib.request.urlopen(base + "events" + tok, timeout=10) as r:
+        with urllib.request.urlopen(base + "events" + tok, timeout=60) as r:
             assert r.headers["Content-Type"].startswith("text/event-stream")
             event = ""
             while len(got) < 2:

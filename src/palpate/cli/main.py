@@ -175,10 +175,10 @@ COMMANDS: dict[str, str] = {
 #: The short help of each command in :data:`COMMANDS` (the first sentence of its
 #: docstring), shown by ``palpate --help`` without importing the command's module.
 SUMMARIES: dict[str, str] = {
-    "demo": "One simulated session on the thesis's horseshoe (1 % noise), ILS-UCB by default.",
+    "demo": "One simulated session on the thesis's horseshoe (1 % noise), the adaptive method by default.",
     "simulate": "One simulated palpation session of a named or drawn tumor, reported after every batch.",
     "table31": "Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers.",
-    "table32": "Thesis Table 3.2 (physical protocol) on the simulated dVRK: raster vs ILS-UCB.",
+    "table32": "Thesis Table 3.2 (physical protocol) on the simulated dVRK: the raster, ILS-UCB with the thesis's batch rule, and travel-aware batches with lag correction.",
     "convergence": "Reproduce Figure 3.3: error against iteration for the three algorithms.",
     "compare": "Run several methods on the same seeds and print paired per-seed differences.",
     "sweep": "Run the trials of CONFIG (JSON or TOML: a list of trials, or base + grid + repeats).",
