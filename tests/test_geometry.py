@@ -16,6 +16,7 @@ def test_thesis_shapes_have_the_thesis_areas(workspace):
     assert thesis_disk(workspace).within(workspace) and thesis_horseshoe(workspace).within(workspace)
 
 
+@pytest.mark.long
 def test_horseshoe_arm_width_is_the_maximum_inscribed_diameter(workspace):
     h = thesis_horseshoe(workspace)
     pts = workspace.with_grid(400, 400).grid

@@ -7,6 +7,6 @@ robot. See the README for a tour.
 
 from palpate.errors import PalpateError
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = ["PalpateError", "__version__"]

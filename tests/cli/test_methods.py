@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from palpate.cli.main import main
 
 
+@pytest.mark.long
 def test_simulate_reports_confident_sets_and_stopping(tmp_path: Path) -> None:
     r = CliRunner().invoke(main, ["simulate", "--tumor", "disk", "--method", "plateau", "--iterations", "3",
                                   "--budget", "30", "--json", "--figure", str(tmp_path / "f.png")])
@@ -35,6 +37,7 @@ def test_compare_prints_paired_differences(tmp_path: Path) -> None:
     assert not (tmp_path / "table31.md").exists() and "Table 3.1" not in r.output
 
 
+@pytest.mark.long
 def test_level_fallbacks_are_counted_not_printed() -> None:
     r = CliRunner().invoke(main, ["simulate", "--tumor", "disk", "--method", "plateau", "--iterations", "3"])
     assert r.exit_code == 0, r.output

@@ -76,6 +76,7 @@ def test_corrupt_log_is_refused_by_the_cli(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(not (RECORDINGS / "exp1.csv").exists(), reason=f"recorded dVRK data not found at {RECORDINGS} (set PALPATE_DVRK_RECORDINGS)")
+@pytest.mark.long
 def test_import_a_recording_and_show_it(tmp_path: Path) -> None:
     db = str(tmp_path / "rec.db")
     r = CliRunner().invoke(session_group, ["import", str(RECORDINGS / "exp1.csv"), "--db", db])

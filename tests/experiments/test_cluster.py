@@ -95,6 +95,7 @@ def test_grid_config_and_list_config(tmp_path: Path) -> None:
     assert specs[1].config.model.lengthscale == 3e-3 and specs[1].config.iterations == 1
 
 
+@pytest.mark.long
 def test_local_dask_cluster_reproduces_the_local_table(tmp_path: Path) -> None:
     """A real LocalCluster (2 worker processes on 127.0.0.1) gives the local results bit for bit."""
     distributed = pytest.importorskip("distributed", reason="needs the [cluster] extra: dask[distributed]")

@@ -77,6 +77,7 @@ def test_build_prints_size_and_interrupt_margin(firmware_build: Build) -> None:
     assert "sequence gaps: 0" in log
 
 
+@pytest.mark.long
 def test_raw_mode_recovers_the_deflection_at_300_hz_without_losing_a_frame(firmware_build: Build, tmp_path: Path) -> None:
     n = int(11.5 * RATE)
     truth, counts = _rest_then_sweep(n, rest_s=1.5, top_m=11.5e-3, seed=1)

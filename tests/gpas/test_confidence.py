@@ -149,6 +149,7 @@ def test_session_confidence_radius_is_in_lengthscales() -> None:
     assert s.radius_m(None) is None
 
 
+@pytest.mark.long
 def test_sets_confident_under_every_kernel_lie_within_each_models_sets() -> None:
     spec = TrialSpec.for_method("plateau", tumor="horseshoe", noise=0.01, seed=7)
     ws = thesis_workspace()

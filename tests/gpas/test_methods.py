@@ -82,6 +82,7 @@ def test_plateau_beats_ils_ucb_end_to_end() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_plateau_beats_ils_ucb_at_10_percent_noise_trial_by_trial() -> None:
     """Paired wins at 10 % noise (the interior samples pin the plateau level there)."""
     seeds = [31, 32, 33]

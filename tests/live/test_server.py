@@ -84,7 +84,9 @@ def test_events_stream_a_snapshot_of_the_log(logged: tuple[Path, str]) -> None:
         with urllib.request.urlopen(base + "events" + tok, timeout=60) as r:
             assert r.headers["Content-Type"].startswith("text/event-stream")
             event = ""
-            while len(got) < 2:
+            # The stream opens with the posterior as published so far ("{}" until the
+            # model thread has computed it); read on until it arrives.
+            while "snapshot" not in got or not got.get("model"):
                 line = r.readline().decode()
                 if line.startswith("event: "):
                     event = line[7:].strip()

@@ -100,6 +100,7 @@ def test_kill9_at_random_moments_loses_nothing_and_resume_matches_an_uninterrupt
 @pytest.mark.slow
 @pytest.mark.hazard("L1", "L2")
 @pytest.mark.timeout(300)
+@pytest.mark.long
 def test_kill9_fast_variant_loses_nothing_and_resume_matches_an_uninterrupted_run(tmp_path: Path, reliability) -> None:  # type: ignore[no-untyped-def]
     """The same checks over :data:`FAST_KILLS` kills, in the default suite. It records the
     number of kills it made, so the summary shows the 200-trial aim as not reached unless

@@ -23,6 +23,7 @@ from palpate.tissue.phantoms import physical_phantom
 MAX_BYTES = 300 * 1024
 
 
+@pytest.mark.long
 def test_regenerating_the_examples_gives_the_packaged_files_byte_for_byte(tmp_path: Path) -> None:
     written = regenerate(tmp_path, seed=0)
     assert [p.name for p in written] == [f"{n}.csv" for n in EXAMPLES]
@@ -44,6 +45,7 @@ def test_example_names_resolve_and_other_paths_pass_through(tmp_path: Path) -> N
 
 
 @pytest.mark.parametrize("name", ["disk", "horseshoe"])
+@pytest.mark.long
 def test_session_import_of_an_example_maps_one_compact_region_over_the_phantom(tmp_path: Path, name: str) -> None:
     db = tmp_path / "log.db"
     r = CliRunner().invoke(session_group, ["import", "--db", str(db), f"example:{name}"])
