@@ -155,7 +155,9 @@ def _one_session(db: Path) -> tuple[object, list[tuple[float, str, str]]]:
 
 
 def test_lab_run_completes_with_the_simulated_error(ros_env: dict[str, str], bench: str, calibration: str, tmp_path: Path) -> None:
-    real = _palpate(ros_env, *_lab_run(ros_env, tmp_path / "lab.db", bench, calibration))
+    # The PALP averages 50 samples at 300 Hz: its samples are told where the probe was at the
+    # centre of that window (--lag filter), as a lab runs it.
+    real = _palpate(ros_env, *_lab_run(ros_env, tmp_path / "lab.db", bench, calibration, "--lag", "filter"))
     assert real.returncode == 0, real.stderr
     assert "corner 0: x   -10.00  y   -10.00  z  -100.00" in real.stderr  # the plan, printed before motion
     assert "F_max" in real.stderr
