@@ -54,18 +54,16 @@ def test_a_calibration_file_is_checked_before_anything(tmp_path: Path) -> None:
     assert not (tmp_path / "s.db").exists()
 
 
-def test_the_plan_is_printed_before_motion_and_a_lowered_f_max_stops_safely(tmp_path: Path) -> None:
+def test_a_lowered_f_max_stops_safely(tmp_path: Path) -> None:
     db = tmp_path / "s.db"
     r = CliRunner().invoke(session_group, ["run", "--db", str(db), "--id", "f", "--grid", "20", "--width-mm", "20",
                                            "--height-mm", "20", "--n-initial", "4", "--iterations", "1", "--batch-size", "3",
                                            "--max-force-n", "0.05"])
     assert r.exit_code == 2
     err = _err(r)
-    plan = err.splitlines()
-    assert plan[0] == "robot sim://PSM1, probe sim://"
-    assert sum(ln.strip().startswith("corner ") for ln in plan) == 4
-    assert "F_max (largest contact force, a probe-side fault: hold, retract): 0.050 N" in err
-    assert "probe_force" in err
+    # The simulated arm prints no plan (a real arm's plan: tests/robot/test_lab_run.py);
+    # the fault is the one line.
+    assert len(err.splitlines()) == 1 and "probe_force" in err and "F_max 0.050 N" in err, err
     with SessionStore(db, create=False, readonly=True) as store:
         info = store.info("f")
         stops = [m for _, k, m in store.events("f") if k == "safe_stop"]

@@ -128,14 +128,16 @@ def require_confirmable(spec: Any, *, yes: bool) -> None:
 
 
 def confirm_motion(spec: Any, *, yes: bool) -> None:
-    """Print what ``spec`` will do (stderr) and, on a real arm, ask before it moves unless
+    """On a real arm, print what ``spec`` will do (stderr) and ask before it moves unless
     ``yes``; without a terminal to ask on, refuse (``UsageFailure``, one line)."""
     from palpate.cli.main import UsageFailure
     from palpate.runs.hardware import motion_plan
 
+    if spec.robot.simulated:  # the simulated arm moves nothing real: no plan, no question
+        return
     for line in motion_plan(spec):
         click.echo(line, err=True)
-    if spec.robot.simulated or yes:
+    if yes:
         return
     require_confirmable(spec, yes=yes)
     if not click.confirm(f"Move {spec.robot.url} as above?", default=False, err=True):

@@ -259,12 +259,12 @@ def resume_cmd(db: Path, session_id: str, allow_code_change: bool, ack: bool, ye
     re-registering first; on a real arm, after the same confirmation as run)."""
     from palpate.runs.runner import RunSpec, execute
 
-    with _open(db, create=False, readonly=True) as store:
+    with _open(db, create=False) as store:  # a log that cannot be resumed is refused here, in one line
         info = store.info(session_id)
-    if info.status != "complete" and info.kind in ("adaptive", "raster"):
-        confirm_motion(RunSpec.from_dict(info.spec), yes=yes)
-    with _open(db, create=False) as store, _progress(session_id, ack) as on_commit:
-        execute(store, session_id, on_commit=on_commit, allow_code_change=allow_code_change)
+        if info.status != "complete" and info.kind in ("adaptive", "raster"):
+            confirm_motion(RunSpec.from_dict(info.spec), yes=yes)
+        with _progress(session_id, ack) as on_commit:
+            execute(store, session_id, on_commit=on_commit, allow_code_change=allow_code_change)
     with _open(db, create=False, readonly=True) as store:
         _summary(store, session_id)
 
