@@ -220,7 +220,8 @@ def run_cmd(
     from palpate.robot.safety import SafetyLimits
 
     spec = run_spec(config, seed=seed, protocol=protocol, width=mm(width_mm), height=mm(height_mm), nx=grid, ny=grid,
-                    tissue=tissue, robot=hardware["robot"], probe={**hardware["probe"], "filter_window": probe_filter, "lag": _lag_seconds(lag, probe_filter)}, phantom=hardware["phantom"],
+                    tissue=tissue, robot=hardware["robot"], phantom=hardware["phantom"],
+                    probe={**hardware["probe"], "filter_window": probe_filter, "lag": _lag_seconds(lag, probe_filter)},
                     limits=SafetyLimits.thesis(max_force=hardware["max_force"]),
                     depth=mm(depth_mm), speed=mm(speed_mm_s), spacing=mm(spacing_mm))
     require_confirmable(spec, yes=lab.get("yes", False))
