@@ -24,69 +24,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
+from palpate.bench.speed import sklearn_trial  # noqa: E402  (the scikit-learn refit loop)
 from palpate.experiments.trial import TrialSpec, simulate  # noqa: E402
 from palpate.geometry import thesis_workspace  # noqa: E402
 from palpate.gpas import Plan  # noqa: E402
-from palpate.gpas.acquisition import ILSUCB  # noqa: E402
-from palpate.gpas.planning import plan_tour  # noqa: E402
-from palpate.tissue import SigmoidTissue  # noqa: E402
-from palpate.tissue.phantoms import phantom
-
-
-def sklearn_trial(spec: TrialSpec) -> tuple[float, list[np.ndarray]]:
-    """The research-code baseline; returns seconds and the chosen points."""
-    from sklearn.gaussian_process import GaussianProcessRegressor
-    from sklearn.gaussian_process.kernels import ConstantKernel, Matern
-
-    ws = thesis_workspace()
-    shape = phantom(spec.tumor, ws)
-    tissue = SigmoidTissue(shape, ws, noise=spec.noise, bias=spec.bias)
-    cfg = spec.session_config()
-    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 2]))
-    init_rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 1]))
-    grid = ws.grid
-    idx = init_rng.choice(len(grid), size=cfg.n_initial, replace=False)
-    # Measure in tour order from the workspace corner, as the session does.
-    pos = np.array(ws.origin)
-    X = plan_tour(grid[idx], start=pos).points
-    pos = X[-1]
-    y = tissue.measure(X, rng)
-    chosen = np.zeros(len(grid), dtype=bool)
-    chosen_pts: list[np.ndarray] = []
-    hp = cfg.model.hyper()
-    acq = ILSUCB(cfg.gamma)
-    t0 = time.perf_counter()
-
-    def fit(Xf: np.ndarray, yf: np.ndarray, scale: float) -> GaussianProcessRegressor:
-        s2 = (hp.signal_std * scale) ** 2
-        kern = ConstantKernel(s2, "fixed") * Matern(hp.lengthscale, "fixed", nu=1.5)
-        noise = max((hp.noise_std / hp.signal_std) ** 2, 1e-8) * s2
-        return GaussianProcessRegressor(kern, alpha=noise, optimizer=None).fit(Xf, yf)
-
-    for _ in range(cfg.iterations):
-        scale = float(y.max() - y.min()) or 1.0
-        gp = fit(X, y, scale)
-        mu = gp.predict(grid)
-        lo, hi = mu.min(), mu.max()
-        level = lo + cfg.level.alpha * (hi - lo)
-        Xf, yf = X.copy(), y.copy()
-        batch = []
-        for _ in range(cfg.batch_size):
-            _, sd = gp.predict(grid, return_std=True)
-            s = acq(mu, sd, level=level, scale=scale)
-            s[chosen] = -np.inf
-            i = int(np.argmax(s))
-            chosen[i] = True
-            batch.append(i)
-            Xf = np.vstack([Xf, grid[i]])
-            yf = np.append(yf, gp.predict(grid[i : i + 1]))  # hallucinate the mean
-            gp = fit(Xf, yf, scale)
-        pts = plan_tour(grid[batch], start=pos).points
-        pos = pts[-1]
-        chosen_pts.append(grid[batch])
-        X = np.vstack([X, pts])
-        y = np.append(y, tissue.measure(pts, rng))
-    return time.perf_counter() - t0, chosen_pts
 
 
 def palpate_trial(spec: TrialSpec) -> tuple[float, list[np.ndarray]]:

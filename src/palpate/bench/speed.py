@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = ["SpeedResult", "Work", "count_work", "machine_rates", "floor_seconds", "sklearn_trial", "trial_case",
            "table_case", "help_case", "speed_cases", "as_dicts"]
@@ -180,10 +181,11 @@ def floor_seconds(work: Work, rates: dict[str, float]) -> float:
     return t
 
 
-def sklearn_trial(spec: Any) -> float:
+def sklearn_trial(spec: Any) -> tuple[float, list[NDArray[np.float64]]]:
     """The research-code baseline on ``spec`` (ILS-UCB, implicit level): refit
     scikit-learn's ``GaussianProcessRegressor`` (the same fixed kernel) and predict the
-    whole grid after every pick of every batch, hallucinating the mean; seconds."""
+    whole grid after every pick of every batch, hallucinating the mean. Returns the
+    seconds and each batch's chosen points ((batch_size, 2) m, before its tour)."""
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import ConstantKernel, Matern
 
@@ -204,6 +206,7 @@ def sklearn_trial(spec: Any) -> float:
     pos = X[-1]
     y = tissue.measure(X, rng)
     chosen = np.zeros(len(grid), dtype=bool)
+    chosen_pts: list[NDArray[np.float64]] = []
     hp = cfg.model.hyper()
     acq = ILSUCB(cfg.gamma)
     t0 = time.perf_counter()
@@ -233,9 +236,10 @@ def sklearn_trial(spec: Any) -> float:
             gp = fit(Xf, yf, scale)
         pts = plan_tour(grid[batch], start=pos).points
         pos = pts[-1]
+        chosen_pts.append(grid[batch])
         X = np.vstack([X, pts])
         y = np.append(y, tissue.measure(pts, rng))
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, chosen_pts
 
 
 def _spec(method: str, seed: int) -> Any:
@@ -312,7 +316,7 @@ def speed_cases(*, methods: tuple[str, ...] = METHODS, seed: int = 0, repeats: i
         base = math.nan
         if baseline:
             try:
-                base = sklearn_trial(_spec("ils-ucb", seed))
+                base, _ = sklearn_trial(_spec("ils-ucb", seed))
             except ImportError:  # scikit-learn is a test dependency only
                 base = math.nan
         for m in methods:
