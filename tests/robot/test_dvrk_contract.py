@@ -12,33 +12,27 @@ homed, the move handle, the age of ``measured_cp``) on every mode and offset of 
 
 from __future__ import annotations
 
-import os
-import shutil
-import socket
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
 from tests.robot.contract import RobotContract
-
-REPO = Path(__file__).resolve().parents[2]
+from tests.ros import master, stop, why_not
 
 try:
-    import rospy  # noqa: F401
+    import rospy
+except ImportError:  # the module is skipped with the reason below
+    rospy = None
 
-    _ROS = shutil.which("rosmaster") is not None
-    _WHY = "" if _ROS else "rosmaster not found"
-except ImportError as exc:
-    _ROS, _WHY = False, f"rospy not importable ({exc})"
+_WHY = why_not("rosmaster")
 
 pytestmark = [
-    pytest.mark.skipif(not _ROS, reason=f"ROS 1 is not installed here: {_WHY}; run .ci/install-ros.sh"),
+    pytest.mark.skipif(bool(_WHY), reason=_WHY),
     pytest.mark.filterwarnings("ignore:notifyAll:DeprecationWarning"),
 ]
 
@@ -66,53 +60,10 @@ CONTRACT_CONSOLES = _consoles(["on-change", "on-change+10s", "periodic-10s"])
 EVERY_MODE_AND_OFFSET = _consoles([k for k in CONSOLES if k.startswith(("on-change", "periodic"))])
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _stop(p: subprocess.Popen[bytes]) -> None:
-    p.terminate()
-    try:
-        p.wait(5)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
-
-
 @pytest.fixture(scope="module")
 def ros_master(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
-    port = _free_port()
-    home = tmp_path_factory.mktemp("ros_home")
-    env = {
-        **os.environ,
-        "ROS_MASTER_URI": f"http://127.0.0.1:{port}",
-        "ROS_HOSTNAME": "127.0.0.1",
-        "ROS_HOME": str(home),
-        "ROS_LOG_DIR": str(home / "log"),
-        "PYTHONPATH": str(REPO / "src"),
-    }
-    env.pop("ROS_IP", None)
-    master = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                break
-        except OSError:
-            time.sleep(0.05)
-    else:
-        master.kill()
-        pytest.fail("rosmaster did not start")
-    # This process's node talks to the same master (rospy reads the environment at init).
-    for k in ("ROS_MASTER_URI", "ROS_HOSTNAME", "ROS_HOME", "ROS_LOG_DIR"):
-        os.environ[k] = env[k]
-    os.environ.pop("ROS_IP", None)
-    try:
+    with master(tmp_path_factory.mktemp("ros_home"), adopt=True) as env:
         yield env
-    finally:
-        _stop(master)
 
 
 @pytest.fixture(scope="module", params=["on-change"])
@@ -128,7 +79,7 @@ def psm(request: pytest.FixtureRequest, ros_master: dict[str, str]) -> Iterator[
     try:
         yield key
     finally:
-        _stop(node)
+        stop(node)
         time.sleep(0.2)  # let the master and this node drop the old connections
 
 

@@ -13,10 +13,7 @@ Each run takes tens of seconds: the long run's (``-m long``, run by CI).
 
 from __future__ import annotations
 
-import os
 import re
-import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -26,19 +23,14 @@ from pathlib import Path
 import pytest
 
 from palpate.runs.store import SessionStore
+from tests.ros import master, stop, why_not
 
 REPO = Path(__file__).resolve().parents[2]
 
-try:
-    import rospy  # noqa: F401
-
-    _ROS = shutil.which("rosmaster") is not None and shutil.which("rostopic") is not None
-    _WHY = "" if _ROS else "rosmaster or rostopic not found"
-except ImportError as exc:
-    _ROS, _WHY = False, f"rospy not importable ({exc})"
+_WHY = why_not("rosmaster", "rostopic")
 
 pytestmark = [
-    pytest.mark.skipif(not _ROS, reason=f"ROS 1 is not installed here: {_WHY}; run .ci/install-ros.sh"),
+    pytest.mark.skipif(bool(_WHY), reason=_WHY),
     pytest.mark.long,
 ]
 
@@ -54,51 +46,11 @@ ROBOT = "dvrk://PSM1?busy_start_timeout=2"
 ERROR_TOLERANCE_PP = 3.0
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _stop(p: subprocess.Popen[bytes]) -> None:
-    p.terminate()
-    try:
-        p.wait(5)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
-
-
 @pytest.fixture(scope="module")
 def ros_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
     """A ROS master on 127.0.0.1 and the environment that points a process at it."""
-    port = _free_port()
-    home = tmp_path_factory.mktemp("ros_home")
-    env = {
-        **os.environ,
-        "ROS_MASTER_URI": f"http://127.0.0.1:{port}",
-        "ROS_HOSTNAME": "127.0.0.1",
-        "ROS_HOME": str(home),
-        "ROS_LOG_DIR": str(home / "log"),
-        "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""),
-        "OPENBLAS_NUM_THREADS": "1",
-    }
-    env.pop("ROS_IP", None)
-    master = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                break
-        except OSError:
-            time.sleep(0.05)
-    else:
-        master.kill()
-        pytest.fail("rosmaster did not start")
-    try:
+    with master(tmp_path_factory.mktemp("ros_home"), {"OPENBLAS_NUM_THREADS": "1"}) as env:
         yield env
-    finally:
-        _stop(master)
 
 
 @pytest.fixture()
@@ -118,7 +70,7 @@ def bench(ros_env: dict[str, str], tmp_path: Path) -> Iterator[str]:
             time.sleep(0.05)
         yield port_file.read_text()
     finally:
-        _stop(node)
+        stop(node)
         time.sleep(0.2)
 
 

@@ -3,13 +3,9 @@ recorded with rosbag, imported sample for sample; and bags written with rosbags.
 
 from __future__ import annotations
 
-import os
-import shutil
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +20,7 @@ from palpate.runs.examples import example_path
 from palpate.runs.recordings import recording_from_arrays
 from palpate.runs.store import SessionStore
 from tests.conftest import REPO
+from tests.ros import master, why_not
 
 
 def _write_ros2_bag(path: Path, values: np.ndarray, positions: np.ndarray) -> None:
@@ -61,44 +58,22 @@ def test_a_ros2_bag_reads_back_sample_for_sample(tmp_path: Path) -> None:
         read_bag(tmp_path / "missing.bag")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.mark.long
-@pytest.mark.skipif(shutil.which("rosbag") is None or shutil.which("rosmaster") is None, reason="ROS 1 rosbag/rosmaster not installed")
+@pytest.mark.skipif(bool(why_not("rosmaster", "rosbag")), reason=why_not("rosmaster", "rosbag"))
 def test_a_recorded_bag_of_a_simulated_session_imports_to_its_log(tmp_path: Path) -> None:
-    port = _free_port()
-    env = {**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{port}", "ROS_HOSTNAME": "127.0.0.1",
-           "ROS_HOME": str(tmp_path / "ros"), "ROS_LOG_DIR": str(tmp_path / "ros" / "log"), "PYTHONPATH": str(REPO / "src") + os.pathsep + str(REPO)}
-    env.pop("ROS_IP", None)
-    master = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    recorder = None
-    try:
-        deadline = time.monotonic() + 20
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-                break
-            except OSError:
-                assert time.monotonic() < deadline, "rosmaster did not start"
-                time.sleep(0.05)
+    with master(tmp_path / "ros") as env:
         bag = tmp_path / "run.bag"
         recorder = subprocess.Popen(["rosbag", "record", "-O", str(bag), "/PSM1/measured_cp", "/palp/reading"], env=env,
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        db = tmp_path / "log.db"
-        node = subprocess.run([sys.executable, str(REPO / "tests" / "runs" / "ros_session_node.py"), str(db)], env=env,
-                              capture_output=True, text=True, timeout=240)
-        assert node.returncode == 0, node.stderr[-2000:]
-        sid, count = node.stdout.split()[1], int(node.stdout.split()[2])
-    finally:
-        if recorder is not None:
+        try:
+            db = tmp_path / "log.db"
+            node = subprocess.run([sys.executable, str(REPO / "tests" / "runs" / "ros_session_node.py"), str(db)], env=env,
+                                  capture_output=True, text=True, timeout=240)
+            assert node.returncode == 0, node.stderr[-2000:]
+            sid, count = node.stdout.split()[1], int(node.stdout.split()[2])
+        finally:
             recorder.send_signal(signal.SIGINT)
             recorder.wait(20)
-        master.terminate()
-        master.wait(10)
     with SessionStore(db) as store:
         a = store.arrays(sid)
     ok = np.isfinite(a["value"])
