@@ -61,8 +61,7 @@ def test_session_run_shows_progress_on_a_terminal_and_nothing_on_a_pipe(tmp_path
                            capture_output=True, text=True, env=_env(), timeout=120)
     assert piped.returncode == 0, piped.stderr
     assert piped.stdout == out  # the same summary, nothing extra
-    assert "\x1b[" not in piped.stderr and "samples" not in piped.stderr
-    assert piped.stderr.splitlines()[0].startswith("robot sim://PSM1")  # the motion plan, and no bar
+    assert piped.stderr == ""  # no bar, and the simulated arm prints no motion plan
 
 
 def test_tracked_draws_nothing_with_json_or_on_a_pipe(capfd: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:

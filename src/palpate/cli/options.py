@@ -17,7 +17,6 @@ builders.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,7 +30,7 @@ __all__ = [
     "session_options", "SESSION_OPTION_NAMES", "check_session_size", "within_trials", "check_trial_count",
     "method_session_config", "protocol_config", "trial_spec", "confidence_defaults", "run_spec", "check_methods",
     "template_config",
-    "console", "progress", "limit_blas", "count_fallbacks", "FallbackCount",
+    "console", "limit_blas", "count_fallbacks", "FallbackCount",
 ]
 
 DEFAULT_OUT = "palpate-out"
@@ -485,24 +484,6 @@ def console() -> Any:
     from rich.console import Console
 
     return Console(stderr=False, highlight=False, soft_wrap=True)
-
-
-def progress(con: Any) -> Any:
-    """A progress bar, shown on a terminal (or with ``PALPATE_PROGRESS=1``)."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    return Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        TimeRemainingColumn(), console=con, transient=False,
-        disable=not con.is_terminal and os.environ.get("PALPATE_PROGRESS", "") != "1",
-    )
 
 
 def limit_blas() -> None:

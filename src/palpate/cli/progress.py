@@ -36,9 +36,10 @@ def progress_shown(*, quiet: bool = False) -> bool:
 class Tracker:
     """The counter of one :func:`tracked` bar (a no-op when no bar is shown)."""
 
-    def __init__(self, bar: Any = None, task: Any = None) -> None:
+    def __init__(self, bar: Any = None, task: Any = None, console: Any = None) -> None:
         self._bar = bar
         self._task = task
+        self._console = bar.console if bar is not None else console
         #: Work items counted so far.
         self.completed = 0
 
@@ -47,6 +48,12 @@ class Tracker:
         self.completed += n
         if self._bar is not None:
             self._bar.advance(self._task, n)
+
+    def print(self, *objects: Any, **kw: Any) -> None:
+        """Print on the command's console, above the bar while one is drawn there (nothing
+        when the bar was given no console and draws none)."""
+        if self._console is not None:
+            self._console.print(*objects, **kw)
 
     def done(self, i: int, result: Any = None) -> None:
         """``on_result(i, result)`` of the runners: one item done."""
@@ -68,13 +75,23 @@ class Tracker:
 
 
 @contextmanager
-def tracked(label: str, total: int | None = None, *, quiet: bool = False, unit: str = "") -> Iterator[Tracker]:
+def tracked(label: str, total: int | None = None, *, quiet: bool = False, unit: str = "",
+            console: Any = None) -> Iterator[Tracker]:
     """A progress bar ``label`` over ``total`` items (None: a count without an end) on
-    standard error; a silent :class:`Tracker` on a pipe or when ``quiet`` (``--json``)."""
-    if not progress_shown(quiet=quiet):
-        yield Tracker()
+    standard error; a silent :class:`Tracker` on a pipe or when ``quiet`` (``--json``).
+
+    ``console``: a rich console the command prints its own lines on (standard output);
+    the bar is drawn there instead, when it is a terminal, and the command prints through
+    :meth:`Tracker.print` so that its lines land above the bar.
+    """
+    if console is not None:
+        env = os.environ.get("PALPATE_PROGRESS", "")
+        shown = not quiet and (env == "1" or (env != "0" and bool(console.is_terminal)))
+    else:
+        shown = progress_shown(quiet=quiet)
+    if not shown:
+        yield Tracker(console=console)
         return
-    from rich.console import Console
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -84,10 +101,13 @@ def tracked(label: str, total: int | None = None, *, quiet: bool = False, unit: 
         TimeRemainingColumn,
     )
 
-    con = Console(stderr=True, highlight=False, force_terminal=os.environ.get("PALPATE_PROGRESS") == "1" or None)
+    if console is None:
+        from rich.console import Console
+
+        console = Console(stderr=True, highlight=False, force_terminal=os.environ.get("PALPATE_PROGRESS") == "1" or None)
     columns: list[Any] = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn()]
     if unit:
         columns.append(TextColumn(unit))
     columns += [TimeElapsedColumn(), TimeRemainingColumn()]
-    with Progress(*columns, console=con, transient=False) as bar:
+    with Progress(*columns, console=console, transient=False) as bar:
         yield Tracker(bar, bar.add_task(label, total=total))

@@ -22,7 +22,6 @@ from palpate.cli.options import (
     method_session_config,
     out_dir_option,
     plot_extra_missing,
-    progress,
     protocol_config,
     seed_option,
     session_options,
@@ -101,6 +100,7 @@ def _run_and_report(
     as_json: bool,
     title: str,
 ) -> None:
+    from palpate.cli.progress import tracked
     from palpate.experiments.trial import simulate
     from palpate.gpas import Session
 
@@ -126,22 +126,23 @@ def _run_and_report(
             f"({algorithm}, level {config.level.rule}{', bias-aware' if config.model.trend else ''}), "
             f"noise {noise * 100:g} %, bias {bias * 100:g} %, seed {seed}"
         )
-    with progress(con) as bar:
-        task = bar.add_task("palpating", total=iterations + 1)
+    # The coverage rule may add batches after the iterations; the bar ends where the run did.
+    with tracked("palpating", iterations + 1 + config.coverage.extra_batches, quiet=as_json, console=con) as bar:
 
         def report(s: Session, m: Any) -> None:
             err = m.error_percent if m is not None else float("nan")
             history.append({"iteration": s.iteration - 1, "n_measurements": s.n_measurements, "error_percent": err,
                             "path_length_mm": s.path_length * 1e3})
             if not as_json:
-                bar.console.print(
+                bar.print(
                     f"  iteration {s.iteration - 1:2d}: {s.n_measurements:4d} measurements, "
                     f"boundary error {err:7.3f} % of the search area, path {s.path_length * 1e3:7.1f} mm"
                 )
-            bar.advance(task)
+            bar.advance()
 
         with count_fallbacks() as caught:
             sim = simulate(spec, workspace=workspace, tumor=shape, on_iteration=report)
+        bar.update(total=bar.completed)
     caught.n += sim.level_fallbacks
     session = sim.session
     metrics = session.metrics(shape)
