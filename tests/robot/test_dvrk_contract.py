@@ -46,6 +46,7 @@ CONSOLES: dict[str, list[str]] = {
     "periodic+10s": ["--mode", "periodic", "--clock-offset", "10"],
     "legacy-type": ["--mode", "on-change", "--legacy-type"],
     "rounding": ["--mode", "on-change", "--setpoint-error", "3e-6"],
+    "late-hold": ["--mode", "on-change", "--hold-latency", "0.15"],
 }
 #: The default suite runs each test on one console of each mode, one of them with an offset
 #: clock; the rest of the product is the long run's (``-m long``, also run by CI).
@@ -255,6 +256,31 @@ def test_a_fault_during_a_move_ends_its_wait_with_false(robot: Any) -> None:
     assert handle.wait(5.0) is False
     assert time.monotonic() - t0 < 1.0
     assert robot.operating_state().value == "FAULT" and not handle.is_busy()
+
+
+@pytest.mark.long  # a console of its own, and two arms opened on it
+@pytest.mark.parametrize("psm", ["late-hold"], indirect=True)
+def test_a_retract_sent_right_after_a_hold_is_not_stopped_by_it(psm: str) -> None:
+    """The safe stop's hold-then-retract against a console that gets each hold 0.15 s late
+    (its own connection): with a hold settle longer than that the retract reaches its
+    goal; without one the late hold stops the retract it had just started."""
+    from palpate.robot.urls import open_robot
+
+    for settle, expect in ((0.25, True), (0.0, False)):
+        r = open_robot("dvrk://PSM1", connect_timeout=20.0, hold_settle=settle)
+        try:
+            _reset(r)
+            _ready(r)
+            start = r.measured_cp().position
+            h = r.move_cp(start + [0.0, 0.0, 0.02])  # a move of 0.4 s, stopped by the hold
+            time.sleep(0.1)
+            r.hold()
+            goal = r.measured_cp().position + [0.0, 0.0, 0.02]  # the retract (0.4 s), sent at once
+            assert r.move_cp(goal).wait(10.0) is expect, f"hold_settle={settle}"
+            assert not h.is_busy()
+        finally:
+            r.close()
+        time.sleep(0.2)
 
 
 @pytest.mark.parametrize("psm", ["rounding"], indirect=True)

@@ -202,6 +202,11 @@ class DVRKRobot:
     goal_tolerance:
         Metres: how far the setpoint may end from a ``move_cp`` goal for the move to count
         as completed (a real arm's setpoint is rounded on its way through joint space).
+    hold_settle:
+        Seconds a motion command waits after a ``hold``. ROS 1 keeps the order of the
+        messages of one topic only: a hold and the retract sent right after it travel on two
+        connections, and a console that got the hold last would stop the retract it had
+        just started. The controller's safe stop is hold, then retract.
     """
 
     def __init__(
@@ -212,6 +217,7 @@ class DVRKRobot:
         connect_timeout: float = 10.0,
         busy_start_timeout: float = 0.5,
         goal_tolerance: float = 1e-5,
+        hold_settle: float = 0.05,
         node_name: str = "palpate",
     ) -> None:
         if not arm or "/" in arm.strip("/"):
@@ -220,10 +226,14 @@ class DVRKRobot:
             raise ConfigError(f"goal_tolerance must be a positive number of metres; got {goal_tolerance!r}")
         if not float(busy_start_timeout) > 0:
             raise ConfigError(f"busy_start_timeout must be positive seconds; got {busy_start_timeout!r}")
+        if not (0 <= float(hold_settle) <= 1.0):
+            raise ConfigError(f"hold_settle must be seconds in [0, 1]; got {hold_settle!r}")
         init_node(node_name)
         self.name = arm.strip("/")
         self.busy_start_timeout = float(busy_start_timeout)
         self.goal_tolerance = float(goal_tolerance)
+        self.hold_settle = float(hold_settle)
+        self._hold_t = -math.inf
         ns = "/" + "/".join(p for p in (namespace.strip("/"), self.name) if p)
         self._ns = ns
         self._cond = threading.Condition()
@@ -409,6 +419,7 @@ class DVRKRobot:
         g = self._goal_pose(goal)
         self._check_open()
         m = pose_to_msg(g)
+        self._settle_hold()
         t = time.monotonic()
         self._pub_move.publish(m)
         return _Handle(self, t, g.position.copy())
@@ -416,12 +427,20 @@ class DVRKRobot:
     def servo_cp(self, goal: Pose | ArrayLike) -> None:
         g = self._goal_pose(goal)
         self._check_open()
+        self._settle_hold()
         self._pub_servo.publish(pose_to_msg(g))
 
     def hold(self) -> None:
         if self.closed:
             return
         self._pub_hold.publish(Empty())
+        self._hold_t = time.monotonic()
+
+    def _settle_hold(self) -> None:
+        """Wait until ``hold_settle`` seconds have passed since the last hold was sent."""
+        wait = self._hold_t + self.hold_settle - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
 
     def _check_open(self) -> None:
         if self.closed:

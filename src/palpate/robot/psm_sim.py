@@ -14,7 +14,9 @@ when the state, ``is_homed`` or ``is_busy`` changes (``--mode on-change``, the d
 to every header stamp, a console whose clock disagrees with the client's, and
 ``--legacy-type`` publishes ``operating_state`` under its name before ``crtk_msgs`` 1.1.
 ``--setpoint-error`` offsets the reported ``setpoint_cp`` from the commanded one, as the
-rounding of a real arm's setpoint through joint space does.
+rounding of a real arm's setpoint through joint space does. ``--hold-latency`` delays
+every ``hold``, as a hold that reaches the console after a move sent after it on another
+connection.
 
 ``--palp-port-file FILE`` also runs a simulated PALP probe on a pseudo-terminal
 (:class:`palpate.probe.links.PtyPalp`) and writes its path to FILE: the probe is on this
@@ -62,6 +64,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--move-speed", type=float, default=0.05, help="move_cp speed, m/s")
     ap.add_argument("--position-error", type=float, default=0.0, help="RMS positioning error, m")
     ap.add_argument("--setpoint-error", type=float, default=0.0, help="offset along x of the reported setpoint_cp, m")
+    ap.add_argument("--hold-latency", type=float, default=0.0,
+                    help="seconds a hold takes to arrive (its own connection, later than a move sent after it)")
     ap.add_argument("--palp-port-file", default=None, help="run a simulated PALP on a pty; write its path here")
     ap.add_argument("--palp-phantom", default="disk", help="the phantom's tumor (disk, horseshoe)")
     ap.add_argument("--palp-area-cm2", type=float, default=None, help="the tumor's area, cm^2 (default: the phantom's)")
@@ -142,6 +146,8 @@ def main(argv: list[str] | None = None) -> None:
             state["handle"] = None
 
     def on_hold(_: Empty) -> None:
+        if args.hold_latency > 0:  # rospy runs each subscription's callbacks in a thread of its own
+            time.sleep(args.hold_latency)
         with lock:
             stop(advance())
 
