@@ -61,6 +61,7 @@ def test_live_page_updates_and_stop_button_safe_stops(tmp_path: Path) -> None:
                     if len(boundaries) >= 4 and len(counts) >= 4:
                         break
                     page.wait_for_timeout(50)
+                run.pace = 0.5  # the run goes on, slowly, while the token checks and the stop are made
                 assert run.is_alive(), f"the run ended before the page saw enough updates ({run.error!r})"
                 assert len(counts) >= 4, f"the sample count updated fewer than 3 times: {counts}"
                 assert len(boundaries) >= 4, f"the boundary updated fewer than 3 times: {boundaries}"
@@ -77,7 +78,11 @@ def test_live_page_updates_and_stop_button_safe_stops(tmp_path: Path) -> None:
                 assert not run.stop_request.is_set
 
                 page.click("#stop")
-                page.wait_for_function("document.body.dataset.safestop === 'yes'", timeout=20000)
+                try:
+                    page.wait_for_function("document.body.dataset.safestop === 'yes'", timeout=60000)
+                except sync_api.TimeoutError:
+                    pytest.fail(f"no safe stop shown in 60 s: status {page.get_attribute('body', 'data-status')!r}, "
+                                f"banner {page.inner_text('#banner')!r}, run alive {run.is_alive()}, error {run.error!r}")
                 banner = page.inner_text("#banner")
                 assert "operator_stop" in banner and "safe stop" in banner, banner
                 assert page.get_attribute("body", "data-status") == "interrupted"

@@ -34,6 +34,8 @@ except ImportError:  # pragma: no cover - reported by LiveServer.app()
 
 __all__ = ["LiveServer", "LOOPBACK", "plotly_js_path"]
 
+#: How long ``/snapshot`` waits for the first snapshot of the log, seconds.
+SNAPSHOT_WAIT_S = 10.0
 #: The largest stop request body read, bytes (a larger one stops the run without its reason).
 MAX_STOP_BODY = 4096
 
@@ -204,7 +206,15 @@ class LiveServer:
 
         @app.get("/snapshot")
         async def snapshot() -> Any:
-            _, text, _, model = server._hub.latest()
+            # The pollers publish their first snapshot just after the start: wait for it.
+            end = time.monotonic() + SNAPSHOT_WAIT_S
+            v, text, _, model = server._hub.latest()
+            while v == 0 and time.monotonic() < end and not server._closing:
+                await asyncio.sleep(0.02)
+                v, text, _, model = server._hub.latest()
+            if v == 0:
+                why = server._hub.error or f"no snapshot of the log within {SNAPSHOT_WAIT_S:g} s"
+                return JSONResponse({"error": why}, status_code=503)
             return JSONResponse({**json.loads(text), **json.loads(model)})
 
         @app.get("/events")
@@ -214,10 +224,10 @@ class LiveServer:
                 beat = time.monotonic()
                 while not server._closing:
                     v, text, mv, model = server._hub.latest()
-                    if mv != seen_model:
+                    if mv != seen_model and mv > 0:  # version 0: nothing published yet
                         seen_model = mv
                         yield f"event: model\ndata: {model}\n\n"
-                    if v != seen:
+                    if v != seen and v > 0:
                         seen = v
                         beat = time.monotonic()
                         yield f"id: {v}\nevent: snapshot\ndata: {text}\n\n"
