@@ -92,7 +92,7 @@ def test_a_log_whose_checkpoint_a_full_disk_cut_short_reopens_in_a_new_process_w
 @pytest.mark.hazard("L2", "L3", "L5")
 @pytest.mark.timeout(300)
 def test_a_session_run_stopped_by_a_full_disk_resumes_in_a_new_process_bit_identical(tmp_path: Path, reliability) -> None:  # type: ignore[no-untyped-def]
-    """``palpate session run`` on a 4 MB tmpfs, filled after 40 acknowledgements: the
+    """``palpate session run`` on a 4 MB tmpfs, filled at the 40th acknowledgement: the
     run stops (exit 2, one line); the space is freed; ``session list`` (a new process)
     shows it ``interrupted``; ``session resume`` finishes it, and the session equals an
     uninterrupted run of the same spec: every row but the robot clock ``t``, bit for
@@ -103,7 +103,9 @@ def test_a_session_run_stopped_by_a_full_disk_resumes_in_a_new_process_bit_ident
     assert ref.returncode == 0, ref.stderr
     out = _drive(tmp_path, "cli", "4m", "40", *SPEC, timeout=280)
     assert out["rc"] == 2 and out["stderr"].count("\n") <= 1 and "full" in out["stderr"], out["stderr"]
-    assert len(out["acked"]) == 40
+    # The child commits on while the filler grows: a sample or two may be acknowledged
+    # between the 40th and the disk being full; each acknowledged one must be kept.
+    assert len(out["acked"]) >= 40
     assert out["list_rc"] == 0, out["list_err"]
     listed = json.loads(out["list"])
     assert [(i["id"], i["status"]) for i in listed] == [("fd", "interrupted")]
