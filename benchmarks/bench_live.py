@@ -110,6 +110,8 @@ def main() -> None:
         time.sleep(1.0)
         done.set()
         wall = time.time() - t0
+        load = os.getloadavg()
+        print(f"load average (1, 5, 15 min) {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores")
         print(f"{len(commits)} samples in {wall:.1f} s ({len(commits) / wall:.1f} samples/s; pace {args.pace} s), "
               f"grid {args.grid} x {args.grid}, {args.iterations} adaptive batches, log polled every {srv._hub.poll} s")
         _report("commit -> /events stream", commits, sse_seen)
@@ -122,10 +124,19 @@ def main() -> None:
                     for s in range(int(n)):
                         seen.setdefault(s, t_ms / 1e3)
                 _report(f"commit -> page {key}", commits, seen)
-            ms = np.array([d for d, _ in times["drawMs"]])
-            if len(ms):
-                print(f"map redraw in the page: {len(ms)} draws, p50 {np.percentile(ms, 50):.1f} ms, p90 {np.percentile(ms, 90):.1f} ms, "
-                      f"max {ms.max():.1f} ms")
+            fast = np.array([d for d, _ in times["fastMs"]])
+            if len(fast):
+                print(f"samples layer draw (canvas): {len(fast)} draws, p50 {np.percentile(fast, 50):.1f} ms, "
+                      f"p99 {np.percentile(fast, 99):.1f} ms, max {fast.max():.1f} ms")
+            heavy: dict[str, list[float]] = {}
+            for (name, d), _ in times["heavyMs"]:
+                heavy.setdefault(name, []).append(d)
+            for name, ds in heavy.items():
+                a = np.array(ds)
+                print(f"{name + ' figure redraw (plotly)':<28} {len(a):3d} draws, p50 {np.percentile(a, 50):6.1f} ms, max {a.max():6.1f} ms")
+            lt = np.array([d for d, _ in times["longTasks"]])
+            if len(lt):
+                print(f"main-thread tasks over 50 ms: {len(lt)}, p50 {np.percentile(lt, 50):.1f} ms, max {lt.max():.1f} ms")
             browser.close()
             pw.stop()
 

@@ -1,9 +1,10 @@
 """The live page's server: loopback only, every request behind a random token.
 
-:class:`LiveServer` serves ``/`` (the page), ``/plotly.min.js`` (the plotly.js the
-installed ``plotly`` package ships), ``/snapshot`` (the current JSON snapshot),
-``/events`` (server-sent events: a snapshot each time the log changes; the log is
-polled every ``poll`` seconds; a ``model`` event carries the posterior when it changed) and ``POST /stop`` (the stop button: calls ``stop(reason)``;
+:class:`LiveServer` serves ``/`` (the page), ``/layer.js`` (its samples layer, run by
+the page in a worker), ``/plotly.min.js`` (the plotly.js the installed ``plotly`` package ships), ``/snapshot`` (the current JSON snapshot),
+``/events`` (server-sent events: a snapshot as soon as the log changed, looked at every
+``poll`` seconds through SQLite's ``data_version``; a ``model`` event carries the posterior
+when it changed) and ``POST /stop`` (the stop button: calls ``stop(reason)``;
 409 when the server was given none). Every request without the token printed in
 :attr:`LiveServer.url` (query ``token=`` or header ``X-Palpate-Token``) gets 403. It runs
 uvicorn in a background thread; needs the ``[live]`` extra (fastapi, uvicorn, plotly).
@@ -76,6 +77,7 @@ class _Hub:
         self.error = ""
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._waiters: set[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = set()
         self._threads = [
             threading.Thread(target=self._run, args=(self.light, False), name="palpate-live-poll", daemon=True),
             threading.Thread(target=self._run, args=(self.heavy, True), name="palpate-live-model", daemon=True),
@@ -105,6 +107,21 @@ class _Hub:
             elif not model and text != self.text:
                 self.text = text
                 self.version += 1
+            else:
+                return
+            waiters = list(self._waiters)
+        for loop, event in waiters:  # wake every stream now (no stream polls the hub)
+            with contextlib.suppress(RuntimeError):  # its loop has closed
+                loop.call_soon_threadsafe(event.set)
+
+    def subscribe(self, loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> None:
+        """Set ``event`` (in ``loop``) each time a new snapshot is published."""
+        with self._lock:
+            self._waiters.add((loop, event))
+
+    def unsubscribe(self, loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> None:
+        with self._lock:
+            self._waiters.discard((loop, event))
 
     def latest(self) -> tuple[int, str, int, str]:
         """(version, snapshot JSON without the posterior, model version, posterior JSON)."""
@@ -116,10 +133,13 @@ class _Hub:
             with contextlib.suppress(AttributeError, OSError):  # Linux: a nicer thread
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
         key = None
+        version = None
         try:
             while not self._stop.is_set():
                 try:
-                    k = source.count()
+                    v = source.data_version()
+                    k = key if v == version else source.count()
+                    version = v
                     if k != key:
                         self._publish(source.snapshot(model=model), model=model)
                         key = k
@@ -136,7 +156,8 @@ class LiveServer:
 
     ``stop(reason)`` puts the run in its safe stop (None: the button is shown disabled).
     ``host`` must be loopback (``127.0.0.1`` or ``::1``); ``port`` 0 picks a free one.
-    ``poll`` seconds between looks at the log.
+    ``poll`` seconds between looks at the log (one ``PRAGMA data_version`` while nothing
+    changed).
     """
 
     def __init__(
@@ -147,7 +168,7 @@ class LiveServer:
         stop: Callable[[str], object] | None = None,
         host: str = "127.0.0.1",
         port: int = 0,
-        poll: float = 0.05,
+        poll: float = 0.02,
     ) -> None:
         if host not in LOOPBACK:
             raise ConfigError(f"the live view is served on loopback only ({' or '.join(LOOPBACK)}); refused host {host!r}")
@@ -177,11 +198,13 @@ class LiveServer:
                 HTMLResponse,
                 JSONResponse,
                 PlainTextResponse,
+                Response,
                 StreamingResponse,
             )
         except ImportError as exc:
             raise ConfigError("the live view needs the [live] extra: pip install 'palpate[live]'") from exc
         page = resources.files("palpate.live").joinpath("page.html").read_text(encoding="utf-8")
+        layer = resources.files("palpate.live").joinpath("layer.js").read_text(encoding="utf-8")
         js = plotly_js_path()
         app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None)
         server = self
@@ -202,6 +225,10 @@ class LiveServer:
         async def plotly_js() -> Any:
             return FileResponse(js, media_type="application/javascript")
 
+        @app.get("/layer.js")
+        async def layer_js() -> Any:
+            return Response(layer, media_type="application/javascript", headers={"Cache-Control": "no-store"})
+
         @app.get("/snapshot")
         async def snapshot() -> Any:
             _, text, _, model = server._hub.latest()
@@ -212,21 +239,28 @@ class LiveServer:
             async def stream() -> AsyncIterator[str]:
                 seen = seen_model = -1
                 beat = time.monotonic()
-                while not server._closing:
-                    v, text, mv, model = server._hub.latest()
-                    if mv != seen_model:
-                        seen_model = mv
-                        yield f"event: model\ndata: {model}\n\n"
-                    if v != seen:
-                        seen = v
-                        beat = time.monotonic()
-                        yield f"id: {v}\nevent: snapshot\ndata: {text}\n\n"
-                    elif time.monotonic() - beat > 10:
-                        beat = time.monotonic()
-                        yield ": keep-alive\n\n"
-                    if await request.is_disconnected():
-                        break
-                    await asyncio.sleep(0.02)
+                loop, changed = asyncio.get_running_loop(), asyncio.Event()
+                server._hub.subscribe(loop, changed)
+                try:
+                    while not server._closing:
+                        changed.clear()  # before reading: a publish after the read wakes the wait
+                        v, text, mv, model = server._hub.latest()
+                        if mv != seen_model:
+                            seen_model = mv
+                            yield f"event: model\ndata: {model}\n\n"
+                        if v != seen:
+                            seen = v
+                            beat = time.monotonic()
+                            yield f"id: {v}\nevent: snapshot\ndata: {text}\n\n"
+                        elif time.monotonic() - beat > 10:
+                            beat = time.monotonic()
+                            yield ": keep-alive\n\n"
+                        if await request.is_disconnected():
+                            break
+                        with contextlib.suppress(asyncio.TimeoutError):
+                            await asyncio.wait_for(changed.wait(), timeout=0.5)
+                finally:
+                    server._hub.unsubscribe(loop, changed)
 
             return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
 

@@ -87,6 +87,8 @@ class SnapshotSource:
         self._model: dict[str, Any] | None = None
         self._history: list[dict[str, float]] = []
         self._truth: list[list[list[float]]] = []
+        self._rows: list[MeasurementRow] = []  # the log's rows read so far (it only grows)
+        self._cols: dict[str, list[Any]] = {"u": [], "v": [], "value": [], "valid": []}
 
     # --- the log ---------------------------------------------------------------------
     def _open(self) -> SessionStore:
@@ -98,6 +100,11 @@ class SnapshotSource:
         if self._store is not None:
             self._store.close()
             self._store = None
+
+    def data_version(self) -> int:
+        """SQLite's ``data_version`` of this connection: it changes when another connection
+        (the run) committed to the log (one cheap statement)."""
+        return int(self._open().db.execute("PRAGMA data_version").fetchone()[0])
 
     def count(self) -> tuple[int, str, int]:
         """(measurements, status, events): what changes when the log does (cheap)."""
@@ -119,7 +126,7 @@ class SnapshotSource:
             return self._snap
         store = self._open()
         info = store.info(self.session_id)
-        rows = store.rows(self.session_id)
+        rows = self._read_rows(store, key[0])
         events = store.events(self.session_id)
         snap: dict[str, Any] = {
             "session": self.session_id,
@@ -151,11 +158,24 @@ class SnapshotSource:
         self._snap = snap
         return snap
 
+    def _read_rows(self, store: SessionStore, n: int) -> list[MeasurementRow]:
+        """The session's rows (at least ``n``): only those not read yet come from the log."""
+        start = self._rows[-1].seq + 1 if self._rows else 0
+        new = store.rows(self.session_id, start=start)
+        if (new and new[0].seq != start) or len(self._rows) + len(new) < n:  # not a log that only grew: read it all
+            self._rows, new = [], store.rows(self.session_id)
+            self._cols = {k: [] for k in self._cols}
+        self._rows.extend(new)
+        c = self._cols
+        c["u"].extend(round(r.u * 1e3, 4) for r in new)
+        c["v"].extend(round(r.v * 1e3, 4) for r in new)
+        c["value"].extend(_num(r.value) for r in new)
+        c["valid"].extend(bool(r.valid) for r in new)
+        return list(self._rows)
+
     def _samples(self, rows: list[MeasurementRow]) -> dict[str, Any]:
-        u = [round(r.u * 1e3, 4) for r in rows]
-        v = [round(r.v * 1e3, 4) for r in rows]
-        val = [_num(r.value) for r in rows]
-        valid = [bool(r.valid) for r in rows]
+        c = self._cols
+        u, v, val, valid = list(c["u"]), list(c["v"]), list(c["value"]), list(c["valid"])
         last = rows[-1] if rows else None
         pos = None
         if last is not None:

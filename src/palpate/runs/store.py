@@ -564,10 +564,11 @@ class SessionStore(OpenChecks, SessionLocks):
         self._acked[session_id] = (n + new, q, d)
         self._journal.record(session_id, n + new, q, d)
 
-    def rows(self, session_id: str) -> list[MeasurementRow]:
-        """All measurements of a session in seq order. A session whose checksum chain
-        breaks (:attr:`tampered`) raises ``StoreError`` naming its first bad row, unless
-        the log was opened with ``salvage`` (then every row is returned as stored)."""
+    def rows(self, session_id: str, *, start: int = 0) -> list[MeasurementRow]:
+        """All measurements of a session in seq order (those with ``seq >= start``). A
+        session whose checksum chain breaks (:attr:`tampered`) raises ``StoreError`` naming
+        its first bad row, unless the log was opened with ``salvage`` (then every row is
+        returned as stored)."""
         broken = self.tampered.get(session_id)
         if broken is not None and not self.salvage:
             raise StoreError(
@@ -575,7 +576,7 @@ class SessionStore(OpenChecks, SessionLocks):
                 "the other sessions of the log are intact"
             )
         cur = self.db.execute(
-            "SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? ORDER BY seq", (session_id,)
+            "SELECT " + ", ".join(COLUMNS) + " FROM measurements WHERE session_id = ? AND seq >= ? ORDER BY seq", (session_id, int(start))
         )
         out = []
         for r in cur.fetchall():
