@@ -1,13 +1,17 @@
 """Commit-to-page latency of the live view during a simulated session.
 
-Run: ``PYTHONPATH=src python benchmarks/bench_live.py [--pace S] [--iterations N] [--browser]``.
+Run: ``PYTHONPATH=src python benchmarks/bench_live.py [--pace S] [--iterations N] [--browser [--main-thread]]``.
 A simulated adaptive run (the runner, the simulated robot and probe) commits samples to a
 session log, pausing ``--pace`` seconds after each commit (a robot sampling at 1/pace Hz);
 :class:`palpate.live.server.LiveServer` serves its live view. For each sample the
 benchmark takes the wall-clock time from its commit (the runner's acknowledgement) to the
 first server-sent snapshot that includes it, read from the ``/events`` stream, and with
-``--browser`` also to the headless Chromium page receiving it and drawing it (the page
-records both times). Prints the percentiles and the share within 500 ms.
+``--browser`` also to the headless Chromium page: "received" when the page's thread
+handled it (the count badge), "drawn" when its marker is on screen (the start of the
+animation frame after the one in which the samples layer drew it). Prints the percentiles
+and the share within 500 ms, what each draw in the page cost, the page's tasks over 50 ms
+and the load average. ``--main-thread`` hides OffscreenCanvas from the page, which then
+draws the samples layer on its own thread (the fallback for browsers without it).
 """
 
 from __future__ import annotations
@@ -50,6 +54,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=6)
     ap.add_argument("--grid", type=int, default=50)
     ap.add_argument("--browser", action="store_true", help="also measure in headless Chromium (Playwright)")
+    ap.add_argument("--main-thread", action="store_true",
+                    help="with --browser: hide OffscreenCanvas from the page, so it draws the samples on its own thread")
     args = ap.parse_args()
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     tmp = Path(tempfile.mkdtemp(prefix="bench-live-"))
@@ -96,6 +102,8 @@ def main() -> None:
             pw = sync_playwright().start()
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            if args.main_thread:
+                page.add_init_script("delete HTMLCanvasElement.prototype.transferControlToOffscreen")
             page.goto(srv.url)
             page.wait_for_function("document.body.dataset.status !== ''")
         t0 = time.time()
@@ -118,6 +126,8 @@ def main() -> None:
         if page is not None:
             page.wait_for_timeout(1000)
             times = page.evaluate("window.palpateTimes")
+            where = "the page's thread" if args.main_thread else "a worker"
+            print(f"samples layer drawn by {where}")
             for key in ("received", "drawn"):
                 seen: dict[int, float] = {}
                 for n, t_ms in times[key]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import shutil
@@ -34,6 +35,38 @@ def _shot(page: object, tmp_path: Path, name: str) -> None:
     if folder:
         Path(folder).mkdir(parents=True, exist_ok=True)
         shutil.copy(out, Path(folder) / name)
+
+
+#: The samples' pixels on the map, relative to the figure (plotly's own axes), and their validity.
+SAMPLE_PIXELS = """() => {
+  const gd = document.getElementById("map"), xa = gd._fullLayout.xaxis, ya = gd._fullLayout.yaxis;
+  return fetch("snapshot" + location.search).then((r) => r.json()).then((s) =>
+    s.samples.u.map((u, i) => [xa._offset + xa.l2p(u), ya._offset + ya.l2p(s.samples.v[i]), s.samples.valid[i]]));
+}"""
+
+
+def _dark_share(page: object, pixels: list[list[float]]) -> float:
+    """The share of the valid samples whose pixel on the map is the samples' near-black."""
+    from PIL import Image
+
+    img = Image.open(io.BytesIO(page.locator("#map").screenshot())).convert("RGB")  # type: ignore[attr-defined]
+    valid = [(x, y) for x, y, ok in pixels if ok]
+    dark = sum(max(img.getpixel((int(x), int(y)))) <= 40 for x, y in valid)
+    return dark / len(valid)
+
+
+def _assert_samples_drawn(page: object) -> None:
+    """Every sample of the log is drawn where plotly's axes put it, by the samples layer:
+    switching its legend entry off takes the markers away."""
+    page.wait_for_function("document.body.dataset.drawn === document.body.dataset.n", timeout=10000)  # type: ignore[attr-defined]
+    pixels = page.evaluate(SAMPLE_PIXELS)  # type: ignore[attr-defined]
+    assert len(pixels) == int(page.get_attribute("body", "data-n"))  # type: ignore[attr-defined]
+    shown = _dark_share(page, pixels)
+    assert shown >= 0.8, f"only {shown:.0%} of the samples are drawn on the map"  # the tour and the robot cover a few
+    page.locator("#map g.traces", has_text="samples").locator("rect.legendtoggle").click()  # type: ignore[attr-defined]
+    page.wait_for_timeout(1000)  # type: ignore[attr-defined]
+    hidden = _dark_share(page, pixels)
+    assert hidden <= 0.2, f"{hidden:.0%} of the samples' pixels stay dark with the samples switched off"
 
 
 def test_live_page_updates_and_stop_button_safe_stops(tmp_path: Path) -> None:
@@ -83,6 +116,7 @@ def test_live_page_updates_and_stop_button_safe_stops(tmp_path: Path) -> None:
                 assert page.get_attribute("body", "data-status") == "interrupted"
                 assert page.inner_text("#robot") == "robot: FAULT"
                 _shot(page, tmp_path, "live-after-stop.png")
+                _assert_samples_drawn(page)
             finally:
                 browser.close()
         run.join(timeout=30)
