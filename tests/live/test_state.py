@@ -81,3 +81,39 @@ def test_stop_requests(tmp_path: Path) -> None:
     assert f() == "from elsewhere"  # once seen, a stop stands
     assert AnyStop(StopRequest(), f)() == "from elsewhere"
     assert AnyStop(StopRequest())() is None
+
+
+
+def test_a_growing_log_reads_only_its_new_rows_and_gives_the_full_snapshot(finished: tuple[Path, str], tmp_path: Path) -> None:
+    """A source kept while a log grows (reading only the rows it has not read) and a fresh
+    source give the same samples and position at every look; ``data_version`` tells
+    every commit."""
+    db, sid = finished
+    with SessionStore.open_readonly(db) as store:
+        info, rows = store.info(sid), store.rows(sid)[:25]
+    grown = tmp_path / "grown.db"
+    with SessionStore(grown) as store:
+        gid = store.create_session(info.kind, info.spec)
+    live = SnapshotSource(grown, gid)
+    versions, looks = [live.data_version()], []
+    try:
+        with SessionStore(grown) as store, store.lock(gid):
+            for r in rows:
+                store.append(gid, r)
+                versions.append(live.data_version())
+                if r.seq % 6 and r is not rows[-1]:
+                    continue
+                fresh = SnapshotSource(grown, gid)
+                try:
+                    a, b = live.snapshot(model=False), fresh.snapshot(model=False)
+                finally:
+                    fresh.close()
+                assert a["n"] == b["n"] == r.seq + 1
+                assert a["samples"] == b["samples"] and a["position"] == b["position"]
+                looks.append(a["n"])
+        assert len(looks) >= 3 and looks[-1] == len(rows), looks
+        assert len(set(versions)) == len(versions), "a commit that data_version did not show"
+        with SessionStore.open_readonly(grown) as store:
+            assert [r.seq for r in store.rows(gid, start=3)] == list(range(3, len(rows)))
+    finally:
+        live.close()
