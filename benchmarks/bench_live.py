@@ -6,9 +6,10 @@ session log, pausing ``--pace`` seconds after each commit (a robot sampling at 1
 :class:`palpate.live.server.LiveServer` serves its live view. For each sample the
 benchmark takes the wall-clock time from its commit (the runner's acknowledgement) to the
 first server-sent snapshot that includes it, read from the ``/events`` stream, and with
-``--browser`` also to the headless Chromium page: "received" when the page's thread
-handled it (the count badge), "drawn" when its marker is on screen (the start of the
-animation frame after the one in which the samples layer drew it). Prints the percentiles
+``--browser`` also to the headless Chromium page: "layer received" when the worker
+drawing the samples layer read it from its event stream, "page thread" when the page's
+thread handled it (the count badge and the other text), "drawn" when its marker is on
+screen (the start of the animation frame after the one in which the samples layer drew it). Prints the percentiles
 and the share within 500 ms, what each draw in the page cost, the page's tasks over 50 ms
 and the load average. ``--main-thread`` hides OffscreenCanvas from the page, which then
 draws the samples layer on its own thread (the fallback for browsers without it).
@@ -128,12 +129,14 @@ def main() -> None:
             times = page.evaluate("window.palpateTimes")
             where = "the page's thread" if args.main_thread else "a worker"
             print(f"samples layer drawn by {where}")
-            for key in ("received", "drawn"):
+            labels = {"layer": "commit -> layer received", "received": "commit -> page thread", "drawn": "commit -> page drawn"}
+            for key, label in labels.items():
                 seen: dict[int, float] = {}
                 for n, t_ms in times[key]:
                     for s in range(int(n)):
                         seen.setdefault(s, t_ms / 1e3)
-                _report(f"commit -> page {key}", commits, seen)
+                if seen or key != "layer":
+                    _report(label, commits, seen)
             fast = np.array([d for d, _ in times["fastMs"]])
             if len(fast):
                 print(f"samples layer draw (canvas): {len(fast)} draws, p50 {np.percentile(fast, 50):.1f} ms, "

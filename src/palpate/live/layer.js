@@ -113,8 +113,9 @@ if (typeof WorkerGlobalScope !== "undefined" && self instanceof WorkerGlobalScop
       es.addEventListener("open", () => self.postMessage({ kind: "open" }));
       es.addEventListener("error", () => self.postMessage({ kind: "error" }));
       es.addEventListener("snapshot", (ev) => {
-        self.postMessage({ kind: "snapshot", data: ev.data, t: Date.now() });
-        layer.snapshot(JSON.parse(ev.data));
+        const t = Date.now(), s = JSON.parse(ev.data);
+        self.postMessage({ kind: "snapshot", data: ev.data, n: s.n, t });
+        layer.snapshot(s);
       });
       es.addEventListener("model", (ev) => {
         self.postMessage({ kind: "model", data: ev.data });
