@@ -1,13 +1,18 @@
 """Commit-to-page latency of the live view during a simulated session.
 
-Run: ``PYTHONPATH=src python benchmarks/bench_live.py [--pace S] [--iterations N] [--browser]``.
+Run: ``PYTHONPATH=src python benchmarks/bench_live.py [--pace S] [--iterations N] [--browser [--main-thread]]``.
 A simulated adaptive run (the runner, the simulated robot and probe) commits samples to a
 session log, pausing ``--pace`` seconds after each commit (a robot sampling at 1/pace Hz);
 :class:`palpate.live.server.LiveServer` serves its live view. For each sample the
 benchmark takes the wall-clock time from its commit (the runner's acknowledgement) to the
 first server-sent snapshot that includes it, read from the ``/events`` stream, and with
-``--browser`` also to the headless Chromium page receiving it and drawing it (the page
-records both times). Prints the percentiles and the share within 500 ms.
+``--browser`` also to the headless Chromium page: "layer received" when the worker
+drawing the samples layer read it from its event stream, "page thread" when the page's
+thread handled it (the count badge and the other text), "drawn" when its marker is on
+screen (the start of the animation frame after the one in which the samples layer drew it). Prints the percentiles
+and the share within 500 ms, what each draw in the page cost, the page's tasks over 50 ms
+and the load average. ``--main-thread`` hides OffscreenCanvas from the page, which then
+draws the samples layer on its own thread (the fallback for browsers without it).
 """
 
 from __future__ import annotations
@@ -50,6 +55,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=6)
     ap.add_argument("--grid", type=int, default=50)
     ap.add_argument("--browser", action="store_true", help="also measure in headless Chromium (Playwright)")
+    ap.add_argument("--main-thread", action="store_true",
+                    help="with --browser: hide OffscreenCanvas from the page, so it draws the samples on its own thread")
     args = ap.parse_args()
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     tmp = Path(tempfile.mkdtemp(prefix="bench-live-"))
@@ -96,6 +103,8 @@ def main() -> None:
             pw = sync_playwright().start()
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            if args.main_thread:
+                page.add_init_script("delete HTMLCanvasElement.prototype.transferControlToOffscreen")
             page.goto(srv.url)
             page.wait_for_function("document.body.dataset.status !== ''")
         t0 = time.time()
@@ -110,22 +119,37 @@ def main() -> None:
         time.sleep(1.0)
         done.set()
         wall = time.time() - t0
+        load = os.getloadavg()
+        print(f"load average (1, 5, 15 min) {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores")
         print(f"{len(commits)} samples in {wall:.1f} s ({len(commits) / wall:.1f} samples/s; pace {args.pace} s), "
               f"grid {args.grid} x {args.grid}, {args.iterations} adaptive batches, log polled every {srv._hub.poll} s")
         _report("commit -> /events stream", commits, sse_seen)
         if page is not None:
             page.wait_for_timeout(1000)
             times = page.evaluate("window.palpateTimes")
-            for key in ("received", "drawn"):
+            where = "the page's thread" if args.main_thread else "a worker"
+            print(f"samples layer drawn by {where}")
+            labels = {"layer": "commit -> layer received", "received": "commit -> page thread", "drawn": "commit -> page drawn"}
+            for key, label in labels.items():
                 seen: dict[int, float] = {}
                 for n, t_ms in times[key]:
                     for s in range(int(n)):
                         seen.setdefault(s, t_ms / 1e3)
-                _report(f"commit -> page {key}", commits, seen)
-            ms = np.array([d for d, _ in times["drawMs"]])
-            if len(ms):
-                print(f"map redraw in the page: {len(ms)} draws, p50 {np.percentile(ms, 50):.1f} ms, p90 {np.percentile(ms, 90):.1f} ms, "
-                      f"max {ms.max():.1f} ms")
+                if seen or key != "layer":
+                    _report(label, commits, seen)
+            fast = np.array([d for d, _ in times["fastMs"]])
+            if len(fast):
+                print(f"samples layer draw (canvas): {len(fast)} draws, p50 {np.percentile(fast, 50):.1f} ms, "
+                      f"p99 {np.percentile(fast, 99):.1f} ms, max {fast.max():.1f} ms")
+            heavy: dict[str, list[float]] = {}
+            for (name, d), _ in times["heavyMs"]:
+                heavy.setdefault(name, []).append(d)
+            for name, ds in heavy.items():
+                a = np.array(ds)
+                print(f"{name + ' figure redraw (plotly)':<28} {len(a):3d} draws, p50 {np.percentile(a, 50):6.1f} ms, max {a.max():6.1f} ms")
+            lt = np.array([d for d, _ in times["longTasks"]])
+            if len(lt):
+                print(f"main-thread tasks over 50 ms: {len(lt)}, p50 {np.percentile(lt, 50):.1f} ms, max {lt.max():.1f} ms")
             browser.close()
             pw.stop()
 
