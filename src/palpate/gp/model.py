@@ -141,6 +141,7 @@ class Fantasy:
     _V: F64 | None = field(default=None, repr=False)
     _grid: F64 | None = field(default=None, repr=False)
     _Vbase: F64 | None = field(default=None, repr=False)
+    _order: NDArray[np.intp] | None = field(default=None, repr=False)
 
     @property
     def points(self) -> F64:
@@ -159,12 +160,26 @@ class Fantasy:
         m = len(self.rows)
         width = len(self.s0)
         if self._V is None or m >= len(self._V):
-            grown = np.empty((max(16, 2 * m), width))
-            if self._V is not None and m:
-                grown[:m] = self._V[:m]
-            self._V = grown
-        row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V, grid_pts=self._grid, Vbase=self._Vbase,
-                          grid_idx=self.subset)
+            cap = max(16, 2 * m)
+            if self._Vbase is not None:
+                # the pending rows follow the base rows in one block: one product for both
+                n = len(self._Vbase)
+                block = np.empty((n + cap, width))
+                block[:n] = self._Vbase
+                if self._V is not None and m:
+                    block[n : n + m] = self._V[:m]
+                self._Vbase, self._V = block[:n], block[n:]
+            else:
+                grown = np.empty((cap, width))
+                if self._V is not None and m:
+                    grown[:m] = self._V[:m]
+                self._V = grown
+        j = self._column(p)
+        if j is None:
+            row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V, grid_pts=self._grid,
+                              Vbase=self._Vbase, grid_idx=self.subset)
+        else:
+            row = self._candidate_row(p, j)
         assert row.v is not None
         self._V[m] = row.v
         row.v = self._V[m]
@@ -172,6 +187,66 @@ class Fantasy:
         np.maximum(self.s0, 0.0, out=self.s0)
         self.rows.append(row)
         return self
+
+    def _column(self, p: F64) -> int | None:
+        """Column of the fantasy's rows at ``p`` (2,) when ``p`` is one of its grid points
+        (float64 grid rows only), else None."""
+        gp = self.gp
+        if gp._lattice is None or gp._V is None or gp._V.dtype != np.float64:
+            return None
+        cell = gp._cell_of(p)
+        if cell is None:
+            return None
+        g = cell[1] * len(gp._lattice[0]) + cell[0]
+        if self.subset is None:
+            return g
+        if self._order is None:
+            self._order = np.argsort(self.subset, kind="stable")
+        k = int(np.searchsorted(self.subset, g, sorter=self._order))
+        if k < len(self._order) and self.subset[self._order[k]] == g:
+            return int(self._order[k])
+        return None
+
+    def _candidate_row(self, p: F64, j: int) -> _Rows:
+        """The factor row of candidate column ``j`` at ``p``: its row of ``L`` is column ``j``
+        of the grid rows (``V = L^-1 K(X, grid)`` with the pending rows below), so no
+        kernel against the data and no triangular solve; the same row as
+        :meth:`GaussianProcess._new_row` up to rounding (a test checks it)."""
+        gp = self.gp
+        n, m = gp.n, len(self.rows)
+        assert self._V is not None and gp._V is not None
+        lrow = np.empty(n + m)
+        if self._Vbase is not None:
+            base = self._Vbase
+            block = base.base if base.base is not None and base.base is self._V.base else None
+        else:
+            base = gp._V[:n]
+            block = None
+        lrow[:n] = base[:, j]
+        lrow[n:] = self._V[:m, j]
+        d2 = 1.0 + gp.jitter_used - float(lrow @ lrow)
+        if not d2 > 1e-14:
+            raise NumericalFailure(
+                f"Cholesky update failed at point {p.tolist()} (pivot {d2:.3e}); "
+                "the point duplicates the data more closely than the noise allows: try a larger noise_std or jitter"
+            )
+        d = math.sqrt(d2)
+        if self.subset is None:
+            kg = gp._grid_kernel(p[None, :])[0]
+            if n:
+                kg -= gp._rows_product(lrow[:n])
+            if m:
+                kg -= lrow[n:] @ self._V[:m]
+        else:
+            kg = gp._subset_kernel(p, self._grid, self.subset)  # type: ignore[arg-type]
+            if block is not None:
+                kg -= lrow @ block[: n + m]
+            else:
+                kg -= lrow[:n] @ base
+                if m:
+                    kg -= lrow[n:] @ self._V[:m]
+        kg /= d
+        return _Rows(x=p.copy(), lrow=lrow, d=d, v=kg)
 
 
 class GaussianProcess:
@@ -243,7 +318,8 @@ class GaussianProcess:
         # A lattice grid (a Workspace's) has its kernel rows built from per-axis terms.
         self._lattice = None if self.grid is None else lattice_axes(self.grid)
         self._offset_table: tuple[Kernel, F64] | None = None
-        self._subset_cells: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]] | None = None
+        self._offset_table2: tuple[F64, F64] | None = None
+        self._subset_cells: tuple[NDArray[np.intp], NDArray[np.intp]] | None = None
         # Factorisations under other hyperparameters, kept by set_hyperparameters so that
         # switching back extends them with the new data instead of refactoring everything.
         self._stash: dict[GPHyperparameters, dict[str, object]] = {}
@@ -484,7 +560,9 @@ class GaussianProcess:
         self._L[sl, sl] = L22
         self._a[sl] = solve_triangular(L22, yn - L12.T @ self._a[:n], lower=True, check_finite=False)
         self._B[sl] = solve_triangular(L22, H - L12.T @ self._B[:n], lower=True, check_finite=False)
-        if self._V is not None:
+        if self._V is not None and self._add_block_in_place(n, m, Xn, L12, L22):
+            pass
+        elif self._V is not None:
             assert self.grid is not None
             step = self._grid_chunk(m)
             if self._lattice is not None:
@@ -499,6 +577,53 @@ class GaussianProcess:
                 self._V[sl, c0:c1] = Vn
                 self._grid_absorb(n, Vn, c0, c1)
         self.n = n + m
+
+    def _add_block_in_place(self, n: int, m: int, Xn: F64, L12: F64, L22: F64) -> bool:
+        """The grid rows of a block of new lattice points, written in place: each point's
+        kernel row is copied from the offset table into its row of ``V``, then one BLAS
+        ``dgemm`` subtracts ``L12^T V[:n]`` and one ``dtrsm`` applies ``L22^-1``, both on
+        ``V``'s own memory (no (m, N) temporaries). Returns False (nothing done) where it
+        does not apply: float32 rows, a grid that is not a lattice, points off it, or a
+        block larger than one grid chunk. The same rows as the chunked path up to the
+        order of rounding (a test checks it)."""
+        assert self._V is not None and self.grid is not None
+        if self._V.dtype != np.float64 or self._lattice is None or self._grid_chunk(m) < self.n_grid:
+            return False
+        cells = self._lattice_cells(Xn)
+        if cells is None:
+            return False
+        from scipy.linalg.blas import dgemm, dtrsm
+
+        xs, ys = self._lattice
+        nx, ny = len(xs), len(ys)
+        T2 = self._offsets2()
+        Vs = self._V[n : n + m]
+        for j, (cx, cy) in enumerate(cells):
+            Vs[j].reshape(ny, nx)[:] = T2[ny - 1 - cy : 2 * ny - 1 - cy, nx - 1 - cx : 2 * nx - 1 - cx]
+        Vt = Vs.T  # (N, m), Fortran-ordered: BLAS works on V's memory
+        if n:
+            out = dgemm(-1.0, self._V[:n].T, np.asfortranarray(L12), beta=1.0, c=Vt, overwrite_c=1)
+            if not np.shares_memory(out, Vt):
+                Vt[:] = out
+        out = dtrsm(1.0, np.asfortranarray(L22), Vt, side=1, lower=1, trans_a=1, overwrite_b=1)
+        if not np.shares_memory(out, Vt):
+            Vt[:] = out
+        self._grid_absorb(n, Vs)
+        return True
+
+    def _offsets2(self) -> F64:
+        """The offset table mirrored about zero, (2 ny - 1, 2 nx - 1): entry
+        ``[ny - 1 + dy, nx - 1 + dx]`` is ``_offsets()[|dy|, |dx|]``, so the kernel row of a
+        lattice point is one rectangular slice of it (the same values, copied)."""
+        T = self._offsets()
+        if self._offset_table2 is None or self._offset_table2[0] is not T:
+            ny, nx = T.shape
+            T2 = np.empty((2 * ny - 1, 2 * nx - 1))
+            T2[ny - 1 :, nx - 1 :] = T
+            T2[ny - 1 :, : nx - 1] = T[:, :0:-1]
+            T2[: ny - 1] = T2[2 * ny - 2 : ny - 1 : -1]
+            self._offset_table2 = (T, T2)
+        return self._offset_table2[1]
 
     def _grid_kernel(self, A: F64, c0: int = 0, c1: int | None = None) -> F64:
         """``kernel(A, grid[c0:c1])`` (m, c1 - c0).
@@ -516,13 +641,13 @@ class GaussianProcess:
             if c0 % nx == 0 and c1 % nx == 0:
                 cells = self._lattice_cells(A)
                 if cells is not None:
-                    T = self._offsets()
-                    out = np.empty((len(A), c1 - c0))
-                    iy = np.arange(c0 // nx, c1 // nx)
-                    ix = np.arange(nx)
+                    T2 = self._offsets2()
+                    ny = len(ys)
+                    r0, r1 = c0 // nx, c1 // nx
+                    out = np.empty((len(A), r1 - r0, nx))
                     for j, (cx, cy) in enumerate(cells):
-                        out[j] = T.take(np.abs(iy - cy), axis=0).take(np.abs(ix - cx), axis=1).ravel()
-                    return out
+                        out[j] = T2[ny - 1 + r0 - cy : ny - 1 + r1 - cy, nx - 1 - cx : 2 * nx - 1 - cx]
+                    return out.reshape(len(A), c1 - c0)
                 return on_lattice(self.kernel, A, xs, ys[c0 // nx : c1 // nx])
         return self.kernel(A, self.grid[c0:c1])
 
@@ -533,11 +658,12 @@ class GaussianProcess:
         if idx is not None and self._lattice is not None:
             cell = self._cell_of(x)
             if cell is not None:
+                nx, ny = len(self._lattice[0]), len(self._lattice[1])
                 if self._subset_cells is None or self._subset_cells[0] is not idx:
-                    nx = len(self._lattice[0])
-                    self._subset_cells = (idx, idx // nx, idx % nx)
-                _, iy, ix = self._subset_cells
-                return np.asarray(self._offsets()[np.abs(iy - cell[1]), np.abs(ix - cell[0])])
+                    # flat positions in the mirrored table of offset (0, 0) from each point
+                    self._subset_cells = (idx, (idx // nx + ny - 1) * (2 * nx - 1) + idx % nx + nx - 1)
+                flat = self._subset_cells[1]
+                return np.asarray(self._offsets2().ravel().take(flat - (cell[1] * (2 * nx - 1) + cell[0])))
         return np.asarray(self.kernel(x[None, :], pts)[0])
 
     def _cell_of(self, x: F64) -> tuple[int, int] | None:
