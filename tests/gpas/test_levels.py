@@ -8,6 +8,7 @@ import warnings
 
 import numpy as np
 import pytest
+import shapely
 from scipy.special import expit
 
 from palpate.errors import ConfigError
@@ -79,6 +80,25 @@ def test_signed_distance_to_level_on_a_disk() -> None:
     np.testing.assert_allclose(d, [6e-3, -2e-3, 1e-3], atol=5e-5)
     assert not isolines(mu, ws, 0.5).is_empty
     assert isolines(mu, ws, 2.0).is_empty
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_signed_distance_of_grid_points_takes_the_side_of_the_region(seed: int) -> None:
+    # grid points read their side from the grid; off-grid points from the region's polygons
+    ws = thesis_workspace()
+    rng = np.random.default_rng(seed)
+    g = np.asarray(ws.grid)
+    f = rng.uniform(150, 600, (4, 2))
+    mu = sum(np.sin(g @ fk + rng.uniform(0, 6)) for fk in f) + rng.normal(0, 0.05, len(g))
+    idx = rng.choice(len(g), 400, replace=False)
+    for level in np.quantile(mu, [0.3, 0.6, 0.9]):
+        d = signed_distance_to_level(g[idx], mu, ws, float(level))
+        reg = region(mu, ws, float(level))
+        inside = shapely.contains_xy(reg, g[idx, 0], g[idx, 1])
+        assert np.array_equal(d > 0, inside)
+        assert np.array_equal(d > 0, mu[idx] > level)
+        off = g[idx] + 1e-9  # not grid points: the polygons decide, with the same distances
+        np.testing.assert_allclose(np.abs(signed_distance_to_level(off, mu, ws, float(level))), np.abs(d), atol=2e-9)
 
 
 def test_plateau_level_removes_the_implicit_floor_on_a_perfect_horseshoe() -> None:

@@ -213,14 +213,33 @@ def signed_distance_to_level(
     """Signed distance (m,), metres, from ``points`` (m, 2) to the contour ``{mu = level}``.
 
     Positive inside ``{mu > level}`` (the region's polygons decide the side); NaN-free:
-    with no contour at all every distance is ``-inf``/``+inf`` by side.
+    with no contour at all every distance is ``-inf``/``+inf`` by side. Where every point
+    is a grid point the side is read from the grid, ``mu > level`` there: a grid point is
+    a vertex of the filled contour, inside its polygons exactly when its value exceeds
+    the level, so the polygons are not built (a test checks the two agree).
     """
     p = as_points(points)
-    reg = region(mu, workspace, level)
-    inside = shapely.contains_xy(reg, p[:, 0], p[:, 1]) if not reg.is_empty else np.zeros(len(p), dtype=bool)
+    m = np.asarray(mu, dtype=np.float64).reshape(-1)
+    cells = _grid_indices(p, workspace)
+    if cells is not None and len(m) == workspace.nx * workspace.ny:
+        inside = m[cells] > level
+    else:
+        reg = region(mu, workspace, level)
+        inside = shapely.contains_xy(reg, p[:, 0], p[:, 1]) if not reg.is_empty else np.zeros(len(p), dtype=bool)
     lines = isolines(mu, workspace, level)
     if lines.is_empty:
         dist = np.full(len(p), np.inf)
     else:
         dist = shapely.distance(lines, shapely.points(p))
     return np.where(inside, dist, -dist)
+
+
+def _grid_indices(points: F64, workspace: Workspace) -> NDArray[np.intp] | None:
+    """Indices (m,) into ``workspace.grid`` of ``points`` (m, 2) when each is exactly a grid
+    point, else None."""
+    xs, ys = workspace.axes
+    ix = np.clip(np.searchsorted(xs, points[:, 0]), 0, len(xs) - 1)
+    iy = np.clip(np.searchsorted(ys, points[:, 1]), 0, len(ys) - 1)
+    if not (np.array_equal(xs[ix], points[:, 0]) and np.array_equal(ys[iy], points[:, 1])):
+        return None
+    return np.asarray(iy * len(xs) + ix, dtype=np.intp)
