@@ -6,6 +6,7 @@ from palpate.errors import ConfigError, DataError, NoContrastError
 from palpate.geometry import Shape, Workspace
 from palpate.gpas.boundary import (
     evaluate,
+    hausdorff_distance,
     implicit_level,
     region,
     supported_components,
@@ -94,3 +95,23 @@ def test_only_components_with_a_measurement_above_the_level_are_kept():
     assert supported_components(est, pts, [0.1, 0.2, 0.3], 0.5).area == pytest.approx(est.area)
     with pytest.raises(DataError, match="same length"):
         supported_components(est, pts, [0.9], 0.5)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_hausdorff_distance_is_shapelys(seed: int) -> None:
+    # estimates of several shapes, near and far from the truth, against GEOS's discrete
+    # Hausdorff distance (the same vertex-to-line distances, found with bounds)
+    from palpate.geometry import thesis_workspace
+    from palpate.tissue.phantoms import thesis_horseshoe
+
+    ws = thesis_workspace()
+    rng = np.random.default_rng(seed)
+    truth = thesis_horseshoe(ws).geometry.boundary
+    g = np.asarray(ws.grid)
+    centre = np.array([0.025, 0.0125]) + rng.normal(0, 2e-3, 2)
+    for wobble in (0.2, 5.0):
+        r = np.linalg.norm(g - centre, axis=1) + wobble * 1e-3 * np.sin(g[:, 0] * rng.uniform(200, 900))
+        est = region(-r, ws, -rng.uniform(4e-3, 9e-3)).boundary
+        for a, b in ((est, truth), (truth, est), (est, est.simplify(2e-4))):
+            assert hausdorff_distance(a, b) == pytest.approx(shapely.hausdorff_distance(a, b), rel=1e-12, abs=1e-15)
+    assert hausdorff_distance(truth, shapely.MultiLineString()) == float("inf")

@@ -335,7 +335,11 @@ class GaussianProcess:
 
     # --- state -------------------------------------------------------------------
     def _reset(self) -> None:
-        cap = 64
+        # Room for a Table 3.1 session's 105 samples without a copy of the grid rows (pages
+        # of rows not yet written cost nothing), within the memory budget.
+        cap = 128
+        if self.grid is not None:
+            cap = max(16, min(cap, self.memory_budget // (self.rows_dtype.itemsize * max(self.n_grid, 1))))
         self.n = 0
         self._X = np.empty((cap, 2))
         self._y = np.empty(cap)

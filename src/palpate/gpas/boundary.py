@@ -23,7 +23,10 @@ from shapely.geometry.base import BaseGeometry
 from palpate.errors import ConfigError, DataError, NoContrastError
 from palpate.geometry import Shape, Workspace, _filled_to_polygons
 
-__all__ = ["implicit_level", "region", "isolines", "supported_components", "BoundaryMetrics", "evaluate", "symmetric_difference_percent"]
+__all__ = [
+    "implicit_level", "region", "isolines", "supported_components", "BoundaryMetrics", "evaluate", "hausdorff_distance",
+    "symmetric_difference_percent",
+]
 
 F64 = NDArray[np.float64]
 
@@ -155,7 +158,7 @@ def evaluate(estimate: BaseGeometry, truth: Shape, workspace: Workspace) -> Boun
     if est.is_empty:
         haus = math.inf
     else:
-        haus = float(shapely.hausdorff_distance(est.boundary, t.boundary)) * 1e3
+        haus = hausdorff_distance(est.boundary, t.boundary) * 1e3
     return BoundaryMetrics(
         error_percent=100.0 * sym / workspace.area,
         error_mm2=sym * 1e6,
@@ -165,6 +168,44 @@ def evaluate(estimate: BaseGeometry, truth: Shape, workspace: Workspace) -> Boun
         estimated_area_mm2=(0.0 if est.is_empty else est.area) * 1e6,
         true_area_mm2=t.area * 1e6,
     )
+
+
+def hausdorff_distance(a: BaseGeometry, b: BaseGeometry) -> float:
+    """The discrete Hausdorff distance between two lines, metres: the largest distance
+    from a vertex of either to the other line (``shapely.hausdorff_distance``'s value).
+
+    Each vertex's distance is bounded first by the nearest vertex of the other line (a
+    k-d tree): it is at most that vertex's distance ``r`` and at least
+    ``sqrt(r^2 - L^2 / 4)``, ``L`` the other line's longest segment (the nearest point
+    of a segment lies within ``L / 2`` of one of its ends). Only the vertices whose upper
+    bound reaches the best lower bound get their exact distance, largest bound first; on
+    a densely sampled boundary these are a handful instead of every vertex pair.
+    """
+    if a.is_empty or b.is_empty:
+        return math.inf
+    return max(_oriented_hausdorff(a, b), _oriented_hausdorff(b, a))
+
+
+def _oriented_hausdorff(a: BaseGeometry, b: BaseGeometry) -> float:
+    """Largest distance from a vertex of ``a`` to the line ``b``, metres."""
+    from scipy.spatial import cKDTree
+
+    pa = shapely.get_coordinates(a)
+    cb, part = shapely.get_coordinates(shapely.get_parts(b), return_index=True)
+    same = part[1:] == part[:-1]
+    seg = np.linalg.norm(np.diff(cb, axis=0)[same], axis=1) if len(cb) > 1 else np.zeros(0)
+    half = 0.5 * float(seg.max()) if len(seg) else 0.0
+    upper, _ = cKDTree(cb).query(pa)
+    lower = float(np.sqrt(np.maximum(upper * upper - half * half, 0.0)).max())
+    cand = np.flatnonzero(upper >= lower)
+    cand = cand[np.argsort(-upper[cand], kind="stable")]
+    best = -math.inf
+    for c0 in range(0, len(cand), 64):
+        chunk = cand[c0 : c0 + 64]
+        if best >= upper[chunk[0]]:
+            break
+        best = max(best, float(shapely.distance(shapely.points(pa[chunk]), b).max()))
+    return best
 
 
 def symmetric_difference_percent(mu: ArrayLike, workspace: Workspace, level: float, truth: Shape) -> float:
