@@ -13,7 +13,7 @@ from scipy.special import expit
 
 from palpate.errors import ConfigError
 from palpate.geometry import Shape, thesis_workspace
-from palpate.gp.model import GPHyperparameters
+from palpate.gp.model import GaussianProcess, GPHyperparameters
 from palpate.gpas import LevelConfig, Session, SessionConfig
 from palpate.gpas.boundary import evaluate, implicit_level, isolines, region
 from palpate.gpas.levels import (
@@ -302,3 +302,21 @@ def test_saturated_refit_must_fit_as_well_with_a_residual_tolerance() -> None:
         assert fit == plain or fit.residual_std <= 1.05 * plain.residual_std
     rule = make_level_rule(LevelConfig(rule="plateau"))
     assert isinstance(rule, PlateauLevel) and rule.saturate_residual_tol == 0.05
+
+
+@pytest.mark.parametrize("noise", [0.01, 0.1])
+def test_warm_started_rounds_end_at_the_cold_fits_level(noise: float) -> None:
+    ws = thesis_workspace()
+    shoe = thesis_horseshoe(ws)
+    tissue = SigmoidTissue(shoe, ws)
+    rng = np.random.default_rng(5)
+    X = ws.grid[rng.choice(len(ws.grid), 120, replace=False)]
+    y = tissue.truth(X) + rng.normal(0, noise, len(X))
+    gp = GaussianProcess(GPHyperparameters(lengthscale=3.5e-3, kernel="se"), grid=ws.grid, bounds=ws.bounds,
+                         mean="zero").fit(X, y)
+    mu = gp.grid_mean
+    warm = PlateauLevel(warm_start=True).compute(mu, ws, X, y)
+    cold = PlateauLevel(warm_start=False).compute(mu, ws, X, y)
+    assert warm.fallback is None and cold.fallback is None
+    assert warm.value == pytest.approx(cold.value, abs=1e-6 * float(np.ptp(y)))
+    assert warm.std == pytest.approx(cold.std, rel=1e-3)

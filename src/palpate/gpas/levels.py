@@ -108,6 +108,11 @@ class PlateauLevel:
     iterations:
         Boundary -> distances -> fit -> level rounds per call (stops early when the level
         moves by less than ``tol`` times the observed range).
+    warm_start:
+        Start each round's fit from the previous round's (the boundary moved little)
+        instead of the medians of each side: the robust fits take fewer iterations and
+        end at the same optimum to the fit's tolerance (a test checks the level). The
+        level stays a function of the posterior alone. ``False``: every fit starts cold.
     warn:
         Emit :class:`LevelFallbackWarning` on a degenerate fit with at least
         ``min_samples`` samples (with fewer the starting level is used silently: every
@@ -152,6 +157,7 @@ class PlateauLevel:
         saturate_above: float | None = 0.05,
         saturate_quantile: float = 0.75,
         saturate_residual_tol: float | None = 0.05,
+        warm_start: bool = True,
     ) -> None:
         if not (0.0 < alpha < 1.0):
             raise ConfigError(f"alpha must be in (0, 1); got {alpha!r}")
@@ -178,6 +184,7 @@ class PlateauLevel:
         self.saturate_above = None if saturate_above is None else float(saturate_above)
         self.saturate_quantile = float(saturate_quantile)
         self.saturate_residual_tol = None if saturate_residual_tol is None else float(saturate_residual_tol)
+        self.warm_start = bool(warm_start)
         self._cache: tuple[int, Level] | None = None
 
     def __repr__(self) -> str:
@@ -190,8 +197,8 @@ class PlateauLevel:
         self._cache = (posterior.version, level)
         return level
 
-    def _fit(self, d: F64, v: F64) -> PlateauFit:
-        fit = fit_plateaus(d, v)
+    def _fit(self, d: F64, v: F64, start: PlateauFit | None = None) -> PlateauFit:
+        fit = fit_plateaus(d, v, start=start)
         if self.saturate_above is None or fit.level_std <= self.saturate_above * (fit.high - fit.low):
             return fit
         # Poorly determined: refit with the plateaus observed, keep the better determined.
@@ -233,7 +240,7 @@ class PlateauLevel:
                 d = signed_distance_to_level(P, m, workspace, h)
                 if not np.all(np.isfinite(d)):
                     raise DegenerateFit(f"the mean has no contour at level {h:.4g}")
-                fit = self._fit(d, v)
+                fit = self._fit(d, v, fit if self.warm_start else None)
                 if not (lo < fit.level < hi):
                     raise DegenerateFit(f"plateau midpoint {fit.level:.4g} lies outside the mean's range [{lo:.4g}, {hi:.4g}]")
                 frac = float(np.mean(m > fit.level))

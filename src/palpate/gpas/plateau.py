@@ -95,6 +95,7 @@ def fit_plateaus(
     min_per_side: int = 3,
     loss: str = "soft_l1",
     reject_at_lower_bound: bool = True,
+    start: PlateauFit | None = None,
 ) -> PlateauFit:
     """Robust fit of ``y = low + (high - low) expit(k (d - d0))`` to samples.
 
@@ -116,6 +117,10 @@ def fit_plateaus(
     reject_at_lower_bound:
         A slope at its lower bound is degenerate (the plateaus are extrapolated); pass
         False when the lower bound is itself chosen so that the plateaus are observed.
+    start:
+        A previous fit to start the first (plain) fit from instead of the medians of
+        each side (its slope and offset clipped into the bounds): a warm start for data
+        that changed little, fewer iterations, and possibly another local optimum.
 
     Returns the :class:`PlateauFit`; raises :class:`DegenerateFit` when the data cannot
     determine both plateaus.
@@ -151,6 +156,9 @@ def fit_plateaus(
     x0 = np.array([low0, high0, math.log(k0), 0.0])
     lb = np.array([-np.inf, -np.inf, math.log(lo_k), -dlim])
     ub = np.array([np.inf, np.inf, math.log(hi_k), dlim])
+    if start is not None and start.high > start.low:
+        ks = float(np.clip(start.slope, lo_k * 1.01, hi_k / 1.01))
+        x0 = np.array([start.low, start.high, math.log(ks), float(np.clip(start.offset, -0.99 * dlim, 0.99 * dlim))])
     xs = np.array([spread, spread, 1.0, dscale])
 
     def resid(t: F64) -> F64:
