@@ -125,3 +125,24 @@ def test_pruned_batch_equals_the_full_greedy_batch(acq_name):
     assert np.array_equal(full.indices, pruned.indices)
     if acq_name in ("ils-ucb", "misclassification", "ucb"):
         assert pruned.fantasy is None  # the pruned path really ran (others may widen to the full grid)
+
+
+@pytest.mark.parametrize(("acq_name", "k_in"), [("misclassification", 2), ("ils-ucb", 3), ("misclassification", 0)])
+def test_pruned_batch_score_equals_the_full_greedy_batch(acq_name: str, k_in: int) -> None:
+    # interior picks then the acquisition, on pruned candidates, against the full grid
+    from palpate.gpas.acquisition import make_acquisition
+    from palpate.gpas.picks import batch_score
+
+    ws = Workspace(0.03, 0.02, nx=90, ny=60)
+    gp = _gp(ws, n=15, seed=4)
+    acq = make_acquisition(acq_name)
+    mean = gp.grid_mean
+    h = float(np.quantile(mean, 0.7))
+    allowed = np.ones(ws.nx * ws.ny, dtype=bool)
+    allowed[::5] = False
+    plain = batch_score(acq, mean, gp.scale, h, k_in)
+    full = select_batch(gp, acq, h, 10, allowed=allowed, score_fn=lambda mu, s: plain(mu, s))  # no pruning
+    pruned = select_batch(gp, acq, h, 10, allowed=allowed, score_fn=batch_score(acq, mean, gp.scale, h, k_in),
+                          pruned_candidates=60)
+    assert full.fantasy is not None and pruned.fantasy is None
+    assert np.array_equal(full.indices, pruned.indices)

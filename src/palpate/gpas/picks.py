@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -26,7 +26,7 @@ from palpate.gpas.acquisition import Acquisition
 from palpate.gpas.plateau import PlateauFit
 from palpate.gpas.snapshot import Level
 
-__all__ = ["INTERIOR_ABOVE", "batch_score", "interior_count", "select_kernel"]
+__all__ = ["INTERIOR_ABOVE", "BatchScore", "batch_score", "interior_count", "select_kernel"]
 
 F64 = NDArray[np.float64]
 
@@ -35,19 +35,48 @@ F64 = NDArray[np.float64]
 INTERIOR_ABOVE = 0.01
 
 
-def batch_score(acq: Acquisition, mean: F64, scale: float, h: float, k_in: int) -> Callable[[F64, F64], F64]:
+class BatchScore:
     """The greedy batch score: ``sigma * max(mean - h, 0)`` for the first ``k_in`` picks,
-    then ``acq`` on ``mean`` (N,) (the level mean, detrended with a trend model)."""
-    depth = np.maximum(mean - h, 0.0)
-    picks = [0]
+    then ``acq`` on ``mean`` (N,) (the level mean, detrended with a trend model).
 
-    def score(_mu: F64, sigma: F64) -> F64:
-        picks[0] += 1
-        if picks[0] <= k_in:
+    Called as ``score(mu, sigma)`` once per pick, in order (the ``score_fn`` of
+    :func:`palpate.gpas.planning.select_batch`; ``mu`` is ignored). Every pick's score
+    never decreases when sigma grows (when ``acq``'s does not), so ``select_batch`` may
+    run it on pruned candidates: :meth:`pick_score` scores pick ``j`` over a subset
+    without counting a pick.
+    """
+
+    def __init__(self, acq: Acquisition, mean: F64, scale: float, h: float, k_in: int) -> None:
+        self.acq = acq
+        self.mean = mean
+        self.scale = scale
+        self.h = h
+        self.k_in = int(k_in)
+        self.depth = np.maximum(mean - h, 0.0)
+        self.monotone_in_sigma = bool(getattr(acq, "monotone_in_sigma", False))
+        self._picks = 0
+
+    def kind(self, j: int) -> int:
+        """0 for an interior pick ``j`` (0-based), 1 for an acquisition pick."""
+        return 0 if j < self.k_in else 1
+
+    def pick_score(self, j: int, sigma: F64, idx: NDArray[np.intp] | None = None) -> F64:
+        """Scores of pick ``j`` for ``sigma`` at grid indices ``idx`` (all when None)."""
+        depth = self.depth if idx is None else self.depth[idx]
+        if self.kind(j) == 0:
             return sigma * depth
-        return acq(mean, sigma, level=h, scale=scale)
+        mean = self.mean if idx is None else self.mean[idx]
+        return self.acq(mean, sigma, level=self.h, scale=self.scale)
 
-    return score
+    def __call__(self, _mu: F64, sigma: F64) -> F64:
+        j = self._picks
+        self._picks += 1
+        return self.pick_score(j, sigma)
+
+
+def batch_score(acq: Acquisition, mean: F64, scale: float, h: float, k_in: int) -> BatchScore:
+    """The greedy batch score of :class:`BatchScore`."""
+    return BatchScore(acq, mean, scale, h, k_in)
 
 
 def interior_count(per_batch: int, acq: Acquisition, level: Level, *, plateau: bool) -> int:

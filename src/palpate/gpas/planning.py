@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -97,6 +98,14 @@ def select_batch(
         raise ConfigError(f"batch size {size} exceeds the {int(mask.sum())} candidates that may still be chosen")
     mu = gp.grid_mean
     scale = gp.scale
+    if score_fn is not None and getattr(score_fn, "monotone_in_sigma", False) and hasattr(score_fn, "pick_score"):
+        m = max(pruned_candidates, 4 * size)
+        uppers: list[F64] | None = None
+        while 4 * m < N:
+            batch, uppers = _select_pruned_picks(gp, score_fn, size, mask, m, uppers)  # type: ignore[arg-type]
+            if batch is not None:
+                return batch
+            m *= 4
     if score_fn is None and getattr(acquisition, "monotone_in_sigma", False):
         m = max(pruned_candidates, 4 * size)
         upper: F64 | None = None
@@ -154,6 +163,64 @@ def _select_pruned(
         fantasy.add(gp.grid[top[i]])  # type: ignore[index]
     idx = top[np.asarray(chosen, dtype=np.intp)]
     return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=None), upper  # type: ignore[index]
+
+
+class PrunableScore(Protocol):
+    """A per-pick batch score whose every pick's score never decreases when sigma grows
+    (``monotone_in_sigma``): ``pick_score(j, sigma, idx)`` scores pick ``j`` (0-based)
+    at grid indices ``idx`` (all when None), ``kind(j)`` names which of its scores pick
+    ``j`` uses (picks of one kind share their pre-batch bound)."""
+
+    monotone_in_sigma: bool
+
+    def kind(self, j: int) -> int: ...
+
+    def pick_score(self, j: int, sigma: F64, idx: NDArray[np.intp] | None = None) -> F64: ...
+
+
+def _select_pruned_picks(
+    gp: GridModel,
+    score: PrunableScore,
+    size: int,
+    mask: NDArray[np.bool_],
+    m: int,
+    uppers: list[F64] | None,
+) -> tuple[Batch | None, list[F64]]:
+    """Greedy batch of a :class:`PrunableScore` over the union of each kind's top-``m``
+    candidates by its pre-batch score (or None), and those pre-batch scores.
+
+    The subset is in grid order and a pick must beat every bound outside it strictly,
+    so ties resolve as in the full computation (the first grid index)."""
+    kinds = sorted({score.kind(j) for j in range(size)})
+    first = {k: next(j for j in range(size) if score.kind(j) == k) for k in kinds}
+    if uppers is None:
+        sigma0 = gp.grid_std
+        uppers = []
+        for k in kinds:
+            u = score.pick_score(first[k], sigma0)
+            uppers.append(np.where(mask & np.isfinite(u), u, -np.inf))
+    keep = np.zeros(len(mask), dtype=bool)
+    for u in uppers:
+        keep[np.argpartition(-u, m)[:m]] = True
+    top = np.flatnonzero(keep)
+    rest = ~keep
+    threshold = {k: float(u[rest].max()) if rest.any() else -np.inf for k, u in zip(kinds, uppers, strict=True)}
+    fantasy = gp.fantasy(subset=top)
+    sub_mask = mask[top].copy()
+    chosen: list[int] = []
+    for j in range(size):
+        scores = score.pick_score(j, np.sqrt(fantasy.variance), top)
+        try:
+            i = safe_argmax(scores, sub_mask)
+        except NumericalFailure:
+            return None, uppers
+        if not scores[i] > threshold[score.kind(j)]:
+            return None, uppers  # a candidate outside the subset might win or tie: widen it
+        chosen.append(i)
+        sub_mask[i] = False
+        fantasy.add(gp.grid[top[i]])  # type: ignore[index]
+    idx = top[np.asarray(chosen, dtype=np.intp)]
+    return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=None), uppers  # type: ignore[index]
 
 
 @dataclass(frozen=True)
