@@ -141,3 +141,51 @@ def test_float32_rows_stay_within_their_rounding_of_the_float64_reference() -> N
     assert np.abs(fa.variance - fb.variance).max() < 1e-5 * rng**2
     with pytest.raises(ConfigError, match="rows_dtype"):
         GaussianProcess(hp, grid=WS.grid, rows_dtype="float16")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("kernel", ["se", "matern32"])
+def test_block_rows_written_in_place_equal_the_chunked_rows(kernel: str) -> None:
+    # the in-place dgemm/dtrsm update of a told block against the chunked reference path
+    X, y = _data(60, seed=5)
+    hp = GPHyperparameters(kernel=kernel)
+    fast = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds)
+    ref = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds)
+    ref._add_block_in_place = lambda *args: False  # type: ignore[method-assign]
+    for lo, hi in ((0, 5), (5, 15), (15, 35), (35, 60)):
+        fast.add(X[lo:hi], y[lo:hi])
+        ref.add(X[lo:hi], y[lo:hi])
+    assert fast._V is not None and ref._V is not None
+    assert np.abs(fast._V[:60] - ref._V[:60]).max() < 1e-13
+    assert np.abs(fast.grid_mean - ref.grid_mean).max() < 1e-12 * float(np.ptp(y))
+    assert np.abs(fast.grid_variance - ref.grid_variance).max() < 1e-12 * float(np.ptp(y)) ** 2
+    # the offset-table slices are the table's values, mirrored
+    T, T2 = fast._offsets(), fast._offsets2()
+    dy, dx = np.abs(np.arange(1 - WS.ny, WS.ny)), np.abs(np.arange(1 - WS.nx, WS.nx))
+    assert np.array_equal(T2, T[dy][:, dx])
+
+
+@pytest.mark.parametrize("subset", [False, True])
+def test_candidate_rows_of_a_fantasy_equal_the_solved_rows_and_the_posterior(subset: bool) -> None:
+    # a grid candidate's factor row read from the grid rows, against the triangular solve
+    # of the reference path, and the fantasy's variance against the GP told those points
+    X, y = _data(30, seed=6)
+    gp = GaussianProcess(GPHyperparameters(), grid=WS.grid, bounds=WS.bounds).fit(X, y)
+    g = np.asarray(WS.grid)
+    rng = np.random.default_rng(7)
+    idx = np.sort(rng.choice(len(g), 500, replace=False)) if subset else None
+    pick = (idx if idx is not None else np.arange(len(g)))[rng.choice(500, 8, replace=False)]
+    fant = gp.fantasy(subset=idx)
+    for i in pick:
+        fant.add(g[i])
+    ref = gp.fantasy(subset=idx)
+    ref._column = lambda p: None  # type: ignore[method-assign]
+    for i in pick:
+        ref.add(g[i])
+    for a, b in zip(fant.rows, ref.rows, strict=True):
+        assert np.abs(a.lrow - b.lrow).max() < 1e-13 and abs(a.d - b.d) < 1e-13
+        assert a.v is not None and b.v is not None and np.abs(a.v - b.v).max() < 1e-13
+    told = GaussianProcess(GPHyperparameters(), grid=WS.grid, bounds=WS.bounds).fit(
+        np.vstack([X, g[pick]]), np.concatenate([y, np.zeros(len(pick))]))
+    s0 = told.grid_variance / told.signal_variance
+    want = s0 if idx is None else s0[idx]
+    assert np.abs(fant.variance / gp.signal_variance - want).max() < 1e-12

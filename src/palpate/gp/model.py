@@ -524,6 +524,8 @@ class GaussianProcess:
         return self
 
     def _add_rows(self, rows: Sequence[_Rows], y: F64) -> None:
+        n0 = self.n
+        block = self._V is not None and self._V.dtype == np.float64 and all(r.v is not None for r in rows)
         for r, yi in zip(rows, y, strict=True):
             n = self.n
             self._X[n] = r.x
@@ -535,8 +537,12 @@ class GaussianProcess:
             self._B[n] = (h - r.lrow @ self._B[:n]) / r.d
             if self._V is not None and r.v is not None:
                 self._V[n] = r.v
-                self._grid_absorb(n, r.v[None, :])
+                if not block:
+                    self._grid_absorb(n, r.v[None, :])
             self.n = n + 1
+        if block:
+            assert self._V is not None
+            self._grid_absorb(n0, self._V[n0 : self.n])  # the rows as stored: float64, unrounded
 
     def _add_block(self, Xn: F64, yn: F64) -> None:
         n, m = self.n, len(Xn)
@@ -917,13 +923,21 @@ class GaussianProcess:
             return Fantasy(self, self.version, self._s0.copy())
         idx = np.asarray(subset, dtype=np.intp).reshape(-1)
         assert self.grid is not None and self._V is not None
+        n = self.n
+        # the base rows, then room for 16 pending rows below them: one block (Fantasy.add)
+        block = np.empty((n + 16, len(idx)))
+        if self._V.dtype == np.float64:
+            np.take(self._V[:n], idx, axis=1, out=block[:n])
+        else:
+            block[:n] = self._V[:n, idx]
         return Fantasy(
             self,
             self.version,
             self._s0[idx].copy(),
             subset=idx,
             _grid=self.grid[idx],
-            _Vbase=self._V[: self.n, idx].astype(np.float64, copy=False),
+            _Vbase=block[:n],
+            _V=block[n:],
         )
 
     # --- hyperparameters ---------------------------------------------------------------
