@@ -30,7 +30,8 @@ from palpate.experiments.trial import TrialSpec, run_trial  # noqa: E402
 STAGES = {
     "grid updates (tell)": [("add", "tell")],
     "kernel selection": [("select_kernel", None)],
-    "fantasies (batch variance updates)": [("add", "_select_pruned"), ("add", "select_batch"), ("fantasy", None)],
+    "fantasies (batch variance updates)": [("add", "_select_pruned"), ("add", "_select_pruned_picks"), ("add", "select_batch"),
+                                           ("fantasy", None)],
     "batch rule (acquisition, argmax)": [("select_batch", None)],
     "level fits (sigmoid)": [("_fit", "compute")],
     "contouring and distances": [("signed_distance_to_level", None)],

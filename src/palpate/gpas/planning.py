@@ -146,6 +146,9 @@ def _select_pruned(
     part = np.argpartition(-upper, m)
     top, rest = part[:m], part[m:]
     threshold = float(upper[rest].max()) if len(rest) else -np.inf
+    best = float(upper[top].max())
+    if best - threshold <= 1e-6 * abs(best):
+        return None, upper  # the subset's bounds barely beat the rest's (a flat prior): widen at once
     fantasy = gp.fantasy(subset=top)
     mu_s = mu[top]
     sub_mask = mask[top].copy()
