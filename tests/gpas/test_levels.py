@@ -97,6 +97,11 @@ def test_signed_distance_of_grid_points_takes_the_side_of_the_region(seed: int) 
         inside = shapely.contains_xy(reg, g[idx, 0], g[idx, 1])
         assert np.array_equal(d > 0, inside)
         assert np.array_equal(d > 0, mu[idx] > level)
+        # the lines of the crossed cells' window are the whole grid's
+        assert np.array_equal(np.abs(d), shapely.distance(isolines(mu, ws, float(level)), shapely.points(g[idx])))
+        bump = np.exp(-np.sum((g - g[idx[0]]) ** 2, axis=1) / 4e-5)  # a window of the grid
+        db = signed_distance_to_level(g[idx], bump, ws, 0.5)
+        assert np.array_equal(np.abs(db), shapely.distance(isolines(bump, ws, 0.5), shapely.points(g[idx])))
         off = g[idx] + 1e-9  # not grid points: the polygons decide, with the same distances
         np.testing.assert_allclose(np.abs(signed_distance_to_level(off, mu, ws, float(level))), np.abs(d), atol=2e-9)
 

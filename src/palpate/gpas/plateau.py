@@ -18,15 +18,18 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import contourpy
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.special import expit
+from shapely.geometry import MultiLineString
+from shapely.geometry.base import BaseGeometry
 
 from palpate.errors import ConfigError, DataError
 from palpate.geometry import Workspace, as_points
-from palpate.gpas.boundary import isolines, region
+from palpate.gpas.boundary import region
 
 __all__ = ["PlateauFit", "DegenerateFit", "fit_plateaus", "signed_distance_to_level"]
 
@@ -234,7 +237,7 @@ def signed_distance_to_level(
     else:
         reg = region(mu, workspace, level)
         inside = shapely.contains_xy(reg, p[:, 0], p[:, 1]) if not reg.is_empty else np.zeros(len(p), dtype=bool)
-    lines = isolines(mu, workspace, level)
+    lines = _crossing_lines(m, workspace, level)
     if lines.is_empty:
         dist = np.full(len(p), np.inf)
     else:
@@ -251,3 +254,24 @@ def _grid_indices(points: F64, workspace: Workspace) -> NDArray[np.intp] | None:
     if not (np.array_equal(xs[ix], points[:, 0]) and np.array_equal(ys[iy], points[:, 1])):
         return None
     return np.asarray(iy * len(xs) + ix, dtype=np.intp)
+
+
+def _crossing_lines(mu: F64, workspace: Workspace, level: float) -> BaseGeometry:
+    """:func:`~palpate.gpas.boundary.isolines` contoured over the grid's window around
+    the cells the level crosses (a cell's segment depends on its four corners only, so
+    the lines are the same segments; contouring the whole grid scans every cell)."""
+    z = mu.reshape(workspace.ny, workspace.nx)
+    above = z >= level
+    below = z <= level
+    # a cell is crossed where its corners are not all strictly on one side
+    cross = (above[:-1, :-1] | above[1:, :-1] | above[:-1, 1:] | above[1:, 1:]) & (
+        below[:-1, :-1] | below[1:, :-1] | below[:-1, 1:] | below[1:, 1:])
+    rows, cols = np.flatnonzero(cross.any(axis=1)), np.flatnonzero(cross.any(axis=0))
+    if not len(rows):
+        return MultiLineString()
+    r0, r1 = max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 3, workspace.ny)
+    c0, c1 = max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 3, workspace.nx)
+    xs, ys = workspace.axes
+    gen = contourpy.contour_generator(xs[c0:c1], ys[r0:r1], z[r0:r1, c0:c1], line_type=contourpy.LineType.Separate)
+    lines = [ln for ln in gen.lines(level) if len(ln) >= 2]
+    return MultiLineString(lines) if lines else MultiLineString()
