@@ -130,14 +130,32 @@ def count_work() -> Iterator[Work]:
             work.row_bytes += self.n * len(np.asarray(subset).reshape(-1)) * (self.rows_dtype.itemsize + 8)
         return saved["fantasy"](self, subset)
 
+    def in_place(self: Any, n: int, m: int, Xn: Any, L12: Any, L22: Any) -> bool:
+        done = saved["_add_block_in_place"](self, n, m, Xn, L12, L22)
+        if done:  # rows gathered from the offset table, then the product reads the old rows
+            work.row_bytes += m * self.n_grid * 16 + n * self.n_grid * self.rows_dtype.itemsize
+        return bool(done)
+
+    def candidate_row(self: Any, p: Any, j: int) -> Any:
+        width, n, m = len(self.s0), self.gp.n, len(self.rows)
+        if self.subset is not None:  # a gather of the offset table and one product with the block
+            work.row_bytes += width * 16 + (n + m) * width * 8
+        else:  # the grid kernel and the base product are counted where they run
+            work.row_bytes += m * width * 8
+        return saved_f["_candidate_row"](self, p, j)
+
+    saved["_add_block_in_place"] = gp_cls._add_block_in_place
+    saved_f = {"_candidate_row": model.Fantasy._candidate_row}
     for k, fn in (("_grid_kernel", grid_kernel), ("_rows_product", rows_product), ("_grid_absorb", grid_absorb),
-                  ("_new_row", new_row), ("fantasy", fantasy)):
+                  ("_new_row", new_row), ("fantasy", fantasy), ("_add_block_in_place", in_place)):
         setattr(gp_cls, k, fn)
+    model.Fantasy._candidate_row = candidate_row  # type: ignore[method-assign]
     try:
         yield work
     finally:
         for k, fn in saved.items():
             setattr(gp_cls, k, fn)
+        model.Fantasy._candidate_row = saved_f["_candidate_row"]  # type: ignore[method-assign]
 
 
 def _median_time(fn: Any, repeats: int) -> float:
