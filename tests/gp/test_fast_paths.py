@@ -173,10 +173,15 @@ def test_candidate_rows_of_a_fantasy_equal_the_solved_rows_and_the_posterior(sub
     g = np.asarray(WS.grid)
     rng = np.random.default_rng(7)
     idx = np.sort(rng.choice(len(g), 500, replace=False)) if subset else None
-    pick = (idx if idx is not None else np.arange(len(g)))[rng.choice(500, 8, replace=False)]
+    pos = rng.choice(500, 8, replace=False)
+    pick = (idx if idx is not None else np.arange(len(g)))[pos]
     fant = gp.fantasy(subset=idx)
     for i in pick:
         fant.add(g[i])
+    by_position = gp.fantasy(subset=idx)
+    for j in (pos if idx is not None else pick):
+        by_position.add_candidate(int(j))
+    assert np.array_equal(by_position.variance, fant.variance)
     ref = gp.fantasy(subset=idx)
     ref._column = lambda p: None  # type: ignore[method-assign]
     for i in pick:

@@ -153,10 +153,19 @@ class Fantasy:
 
     def add(self, x: ArrayLike) -> Fantasy:
         """Condition on a hypothetical noisy observation at ``x`` (2,), metres."""
+        return self._add(as_points(x, name="fantasy point")[0], None)
+
+    def add_candidate(self, j: int) -> Fantasy:
+        """Condition on candidate ``j``: the ``j``-th of ``subset`` (or grid point ``j``
+        without a subset), the same as ``add`` of that point."""
+        idx = int(j) if self.subset is None else int(self.subset[j])
+        assert self.gp.grid is not None
+        return self._add(self.gp.grid[idx], int(j))
+
+    def _add(self, p: F64, j: int | None) -> Fantasy:
         gp = self.gp
         if gp.version != self.version:
             raise DataError("this fantasy is stale: the GP was updated after it was made")
-        p = as_points(x, name="fantasy point")[0]
         m = len(self.rows)
         width = len(self.s0)
         if self._V is None or m >= len(self._V):
@@ -174,7 +183,8 @@ class Fantasy:
                 if self._V is not None and m:
                     grown[:m] = self._V[:m]
                 self._V = grown
-        j = self._column(p)
+        if j is None or not self._columns_usable():
+            j = self._column(p)
         if j is None:
             row = gp._new_row(p, self.rows, with_grid=True, pending_V=self._V, grid_pts=self._grid,
                               Vbase=self._Vbase, grid_idx=self.subset)
@@ -188,11 +198,15 @@ class Fantasy:
         self.rows.append(row)
         return self
 
+    def _columns_usable(self) -> bool:
+        """Whether a candidate's factor row can be read from the grid rows (float64)."""
+        return self.gp._V is not None and self.gp._V.dtype == np.float64
+
     def _column(self, p: F64) -> int | None:
         """Column of the fantasy's rows at ``p`` (2,) when ``p`` is one of its grid points
         (float64 grid rows only), else None."""
         gp = self.gp
-        if gp._lattice is None or gp._V is None or gp._V.dtype != np.float64:
+        if gp._lattice is None or not self._columns_usable():
             return None
         cell = gp._cell_of(p)
         if cell is None:

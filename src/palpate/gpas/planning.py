@@ -163,9 +163,19 @@ def _select_pruned(
             return None, upper  # a candidate outside the subset might win: widen it
         chosen.append(i)
         sub_mask[i] = False
-        fantasy.add(gp.grid[top[i]])  # type: ignore[index]
+        _add_candidate(fantasy, gp, top, i)
     idx = top[np.asarray(chosen, dtype=np.intp)]
     return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=None), upper  # type: ignore[index]
+
+
+def _add_candidate(fantasy: VarianceFantasy, gp: GridModel, top: NDArray[np.intp], i: int) -> None:
+    """Condition ``fantasy`` (made with ``subset=top``) on its ``i``-th candidate (by
+    position where the fantasy supports it: no lookup of the point)."""
+    add = getattr(fantasy, "add_candidate", None)
+    if add is not None:
+        add(i)
+    else:
+        fantasy.add(gp.grid[top[i]])  # type: ignore[index]
 
 
 class PrunableScore(Protocol):
@@ -221,7 +231,7 @@ def _select_pruned_picks(
             return None, uppers  # a candidate outside the subset might win or tie: widen it
         chosen.append(i)
         sub_mask[i] = False
-        fantasy.add(gp.grid[top[i]])  # type: ignore[index]
+        _add_candidate(fantasy, gp, top, i)
     idx = top[np.asarray(chosen, dtype=np.intp)]
     return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=None), uppers  # type: ignore[index]
 
