@@ -8,11 +8,12 @@ import warnings
 
 import numpy as np
 import pytest
+import shapely
 from scipy.special import expit
 
 from palpate.errors import ConfigError
 from palpate.geometry import Shape, thesis_workspace
-from palpate.gp.model import GPHyperparameters
+from palpate.gp.model import GaussianProcess, GPHyperparameters
 from palpate.gpas import LevelConfig, Session, SessionConfig
 from palpate.gpas.boundary import evaluate, implicit_level, isolines, region
 from palpate.gpas.levels import (
@@ -79,6 +80,30 @@ def test_signed_distance_to_level_on_a_disk() -> None:
     np.testing.assert_allclose(d, [6e-3, -2e-3, 1e-3], atol=5e-5)
     assert not isolines(mu, ws, 0.5).is_empty
     assert isolines(mu, ws, 2.0).is_empty
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_signed_distance_of_grid_points_takes_the_side_of_the_region(seed: int) -> None:
+    # grid points read their side from the grid; off-grid points from the region's polygons
+    ws = thesis_workspace()
+    rng = np.random.default_rng(seed)
+    g = np.asarray(ws.grid)
+    f = rng.uniform(150, 600, (4, 2))
+    mu = sum(np.sin(g @ fk + rng.uniform(0, 6)) for fk in f) + rng.normal(0, 0.05, len(g))
+    idx = rng.choice(len(g), 400, replace=False)
+    for level in np.quantile(mu, [0.3, 0.6, 0.9]):
+        d = signed_distance_to_level(g[idx], mu, ws, float(level))
+        reg = region(mu, ws, float(level))
+        inside = shapely.contains_xy(reg, g[idx, 0], g[idx, 1])
+        assert np.array_equal(d > 0, inside)
+        assert np.array_equal(d > 0, mu[idx] > level)
+        # the lines of the crossed cells' window are the whole grid's
+        assert np.array_equal(np.abs(d), shapely.distance(isolines(mu, ws, float(level)), shapely.points(g[idx])))
+        bump = np.exp(-np.sum((g - g[idx[0]]) ** 2, axis=1) / 4e-5)  # a window of the grid
+        db = signed_distance_to_level(g[idx], bump, ws, 0.5)
+        assert np.array_equal(np.abs(db), shapely.distance(isolines(bump, ws, 0.5), shapely.points(g[idx])))
+        off = g[idx] + 1e-9  # not grid points: the polygons decide, with the same distances
+        np.testing.assert_allclose(np.abs(signed_distance_to_level(off, mu, ws, float(level))), np.abs(d), atol=2e-9)
 
 
 def test_plateau_level_removes_the_implicit_floor_on_a_perfect_horseshoe() -> None:
@@ -282,3 +307,21 @@ def test_saturated_refit_must_fit_as_well_with_a_residual_tolerance() -> None:
         assert fit == plain or fit.residual_std <= 1.05 * plain.residual_std
     rule = make_level_rule(LevelConfig(rule="plateau"))
     assert isinstance(rule, PlateauLevel) and rule.saturate_residual_tol == 0.05
+
+
+@pytest.mark.parametrize("noise", [0.01, 0.1])
+def test_warm_started_rounds_end_at_the_cold_fits_level(noise: float) -> None:
+    ws = thesis_workspace()
+    shoe = thesis_horseshoe(ws)
+    tissue = SigmoidTissue(shoe, ws)
+    rng = np.random.default_rng(5)
+    X = ws.grid[rng.choice(len(ws.grid), 120, replace=False)]
+    y = tissue.truth(X) + rng.normal(0, noise, len(X))
+    gp = GaussianProcess(GPHyperparameters(lengthscale=3.5e-3, kernel="se"), grid=ws.grid, bounds=ws.bounds,
+                         mean="zero").fit(X, y)
+    mu = gp.grid_mean
+    warm = PlateauLevel(warm_start=True).compute(mu, ws, X, y)
+    cold = PlateauLevel(warm_start=False).compute(mu, ws, X, y)
+    assert warm.fallback is None and cold.fallback is None
+    assert warm.value == pytest.approx(cold.value, abs=1e-6 * float(np.ptp(y)))
+    assert warm.std == pytest.approx(cold.std, rel=1e-3)

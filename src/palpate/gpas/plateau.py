@@ -18,15 +18,18 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import contourpy
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.special import expit
+from shapely.geometry import MultiLineString
+from shapely.geometry.base import BaseGeometry
 
 from palpate.errors import ConfigError, DataError
 from palpate.geometry import Workspace, as_points
-from palpate.gpas.boundary import isolines, region
+from palpate.gpas.boundary import region
 
 __all__ = ["PlateauFit", "DegenerateFit", "fit_plateaus", "signed_distance_to_level"]
 
@@ -95,6 +98,7 @@ def fit_plateaus(
     min_per_side: int = 3,
     loss: str = "soft_l1",
     reject_at_lower_bound: bool = True,
+    start: PlateauFit | None = None,
 ) -> PlateauFit:
     """Robust fit of ``y = low + (high - low) expit(k (d - d0))`` to samples.
 
@@ -116,6 +120,10 @@ def fit_plateaus(
     reject_at_lower_bound:
         A slope at its lower bound is degenerate (the plateaus are extrapolated); pass
         False when the lower bound is itself chosen so that the plateaus are observed.
+    start:
+        A previous fit to start the first (plain) fit from instead of the medians of
+        each side (its slope and offset clipped into the bounds): a warm start for data
+        that changed little, fewer iterations, and possibly another local optimum.
 
     Returns the :class:`PlateauFit`; raises :class:`DegenerateFit` when the data cannot
     determine both plateaus.
@@ -151,6 +159,9 @@ def fit_plateaus(
     x0 = np.array([low0, high0, math.log(k0), 0.0])
     lb = np.array([-np.inf, -np.inf, math.log(lo_k), -dlim])
     ub = np.array([np.inf, np.inf, math.log(hi_k), dlim])
+    if start is not None and start.high > start.low:
+        ks = float(np.clip(start.slope, lo_k * 1.01, hi_k / 1.01))
+        x0 = np.array([start.low, start.high, math.log(ks), float(np.clip(start.offset, -0.99 * dlim, 0.99 * dlim))])
     xs = np.array([spread, spread, 1.0, dscale])
 
     def resid(t: F64) -> F64:
@@ -213,14 +224,54 @@ def signed_distance_to_level(
     """Signed distance (m,), metres, from ``points`` (m, 2) to the contour ``{mu = level}``.
 
     Positive inside ``{mu > level}`` (the region's polygons decide the side); NaN-free:
-    with no contour at all every distance is ``-inf``/``+inf`` by side.
+    with no contour at all every distance is ``-inf``/``+inf`` by side. Where every point
+    is a grid point the side is read from the grid, ``mu > level`` there: a grid point is
+    a vertex of the filled contour, inside its polygons exactly when its value exceeds
+    the level, so the polygons are not built (a test checks the two agree).
     """
     p = as_points(points)
-    reg = region(mu, workspace, level)
-    inside = shapely.contains_xy(reg, p[:, 0], p[:, 1]) if not reg.is_empty else np.zeros(len(p), dtype=bool)
-    lines = isolines(mu, workspace, level)
+    m = np.asarray(mu, dtype=np.float64).reshape(-1)
+    cells = _grid_indices(p, workspace)
+    if cells is not None and len(m) == workspace.nx * workspace.ny:
+        inside = m[cells] > level
+    else:
+        reg = region(mu, workspace, level)
+        inside = shapely.contains_xy(reg, p[:, 0], p[:, 1]) if not reg.is_empty else np.zeros(len(p), dtype=bool)
+    lines = _crossing_lines(m, workspace, level)
     if lines.is_empty:
         dist = np.full(len(p), np.inf)
     else:
         dist = shapely.distance(lines, shapely.points(p))
     return np.where(inside, dist, -dist)
+
+
+def _grid_indices(points: F64, workspace: Workspace) -> NDArray[np.intp] | None:
+    """Indices (m,) into ``workspace.grid`` of ``points`` (m, 2) when each is exactly a grid
+    point, else None."""
+    xs, ys = workspace.axes
+    ix = np.clip(np.searchsorted(xs, points[:, 0]), 0, len(xs) - 1)
+    iy = np.clip(np.searchsorted(ys, points[:, 1]), 0, len(ys) - 1)
+    if not (np.array_equal(xs[ix], points[:, 0]) and np.array_equal(ys[iy], points[:, 1])):
+        return None
+    return np.asarray(iy * len(xs) + ix, dtype=np.intp)
+
+
+def _crossing_lines(mu: F64, workspace: Workspace, level: float) -> BaseGeometry:
+    """:func:`~palpate.gpas.boundary.isolines` contoured over the grid's window around
+    the cells the level crosses (a cell's segment depends on its four corners only, so
+    the lines are the same segments; contouring the whole grid scans every cell)."""
+    z = mu.reshape(workspace.ny, workspace.nx)
+    above = z >= level
+    below = z <= level
+    # a cell is crossed where its corners are not all strictly on one side
+    cross = (above[:-1, :-1] | above[1:, :-1] | above[:-1, 1:] | above[1:, 1:]) & (
+        below[:-1, :-1] | below[1:, :-1] | below[:-1, 1:] | below[1:, 1:])
+    rows, cols = np.flatnonzero(cross.any(axis=1)), np.flatnonzero(cross.any(axis=0))
+    if not len(rows):
+        return MultiLineString()
+    r0, r1 = max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 3, workspace.ny)
+    c0, c1 = max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 3, workspace.nx)
+    xs, ys = workspace.axes
+    gen = contourpy.contour_generator(xs[c0:c1], ys[r0:r1], z[r0:r1, c0:c1], line_type=contourpy.LineType.Separate)
+    lines = [ln for ln in gen.lines(level) if len(ln) >= 2]
+    return MultiLineString(lines) if lines else MultiLineString()
