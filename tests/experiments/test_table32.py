@@ -11,7 +11,7 @@ from palpate.experiments.table32 import Table32Config, run_table32
 @pytest.mark.timeout(600)
 def test_ils_ucb_beats_the_raster_with_10x_fewer_points_and_less_time() -> None:
     res = run_table32(Table32Config(trials=1, seed=0))
-    for tumor, (raster, raster_1mm, raster_lag, ils, travel) in res.items():
+    for tumor, (raster, raster_1mm, raster_lag, ils, travel, plateau) in res.items():
         assert raster.measurements[0] > 9000  # the thesis's raster density
         assert raster_1mm.measurements[0] == pytest.approx(1400, rel=0.05)
         assert ils.selected[0] == 216
@@ -29,3 +29,8 @@ def test_ils_ucb_beats_the_raster_with_10x_fewer_points_and_less_time() -> None:
         # Error against robot time: a point per batch (the initial design too once it has contrast).
         assert len(travel.curves[0]) >= 20 and travel.curves[0][-1][1] == pytest.approx(travel.errors[0])
         assert [t for t, _ in travel.curves[0]] == sorted(t for t, _ in travel.curves[0])
+        # The data-driven level: the same selected points, at most the thesis rule's error in
+        # at most 0.7x its robot time, and at most half the raster's error in half its time.
+        assert plateau.selected[0] == 216
+        assert plateau.errors[0] <= min(ils.errors[0], raster.errors[0] / 2), tumor
+        assert plateau.time_s[0] <= min(0.7 * ils.time_s[0], raster.time_s[0] / 2), tumor

@@ -266,7 +266,8 @@ def convergence(trials: int, jobs: int, seed: int, noises: tuple[float, ...], tu
 def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: float, iterations: int, model: str,
             probe_filter: int, lag_ms: float | None, figure: Path | None, as_json: bool, output: Path | None) -> None:
     """Thesis Table 3.2 (physical protocol) on the simulated dVRK: the raster, ILS-UCB with
-    the thesis's batch rule, and travel-aware batches with lag correction."""
+    the thesis's batch rule, and travel-aware batches with lag correction (at the thesis's
+    level and at the data-driven plateau level)."""
     from palpate.experiments.table32 import THESIS_TABLE32, Table32Config, claims, run_table32
     from palpate.experiments.table32 import _fmt as fmt
 
@@ -285,14 +286,14 @@ def table32(trials: int, seed: int, grid: int, noise: float, position_error_mm: 
         f"positioning error {position_error_mm:g} mm, probe filter {probe_filter} samples at 300 Hz, lag correction "
         f"{cfg.correction * 1e3:.1f} ms, grid {grid}x{grid}, seed {seed}, {trials} adaptive trials"
     )
-    n = len(cfg.tumors) * (2 + 2 * cfg.trials)
+    n = len(cfg.tumors) * (2 + 3 * cfg.trials)
     with tracked("Table 3.2", n, quiet=as_json, unit="runs") as bar:
         res = run_table32(cfg, echo=None if as_json else click.echo, on_run=lambda _name: bar.advance())
     ok = True
     for tumor, rows in res.items():
         th = THESIS_TABLE32[tumor]
         echo(f"\n{tumor} (error % of {cfg.width * cfg.height * 1e4:.2f} cm^2)")
-        echo(f"{'method':<12} {'measured':>9} {'selected':>9} {'path m':>8} {'time s':>9} {'error %':>14}   thesis")
+        echo(f"{'method':<14} {'measured':>9} {'selected':>9} {'path m':>8} {'time s':>9} {'error %':>14}   thesis")
         notes = {"raster": f"{th['raster']:.2f} ({th['raster_n']} measurements)",
                  "ils-ucb": f"{th['ils_mean']:.2f} +- {th['ils_std']:.2f} (200 selected points)"}
         for r in rows:

@@ -21,6 +21,10 @@ on the dVRK), on the registered region:
   session's and the probe's seeds.
 * **travel+lag**: the same session with travel-aware batches (:mod:`palpate.gpas.travel`,
   the protocol's default) and every along-path sample told at its lag-corrected position.
+* **travel+plateau**: travel-aware batches with lag correction and the data-driven level
+  (:func:`palpate.runs.protocol.travel_session_config`: the plateau level, the midpoint
+  of the sigmoid fitted to the samples, instead of alpha = 0.7, and ILS-UCB with
+  gamma = 0.8), the row the claims are checked on.
 
 The simulated probe reproduces the PALP's 50-sample moving average at 300 Hz
 (``filter_window``), so every reading lags the tip by 81.7 ms (0.41 mm at 5 mm/s).
@@ -48,7 +52,7 @@ from palpate.gpas.boundary import evaluate
 from palpate.probe.lag import filter_lag, place_at_filter_centre
 from palpate.runs import protocol
 from palpate.runs.maps import delaunay_map, map_region
-from palpate.runs.protocol import physical_session_config
+from palpate.runs.protocol import TRAVEL_GAMMA, TRAVEL_LEVEL, physical_session_config
 from palpate.runs.runner import RunOutcome, drive, open_world
 from palpate.runs.spec import ProbeSpec, RobotSpec, RunSpec, TissueSpec
 
@@ -108,11 +112,12 @@ class Table32Config:
         return filter_lag(self.filter_window) if self.lag is None else float(self.lag)
 
     def run_spec(self, tumor: str, *, protocol: str, spacing: float, probe_seed: int, session_seed: int = 0,
-                 path: str = "points", lag: float = 0.0) -> RunSpec:
+                 path: str = "points", lag: float = 0.0, level: str = "implicit", gamma: float = protocol.GAMMA) -> RunSpec:
         """The :class:`~palpate.runs.spec.RunSpec` of one row of the table."""
         return RunSpec(
             protocol=protocol,  # type: ignore[arg-type]
-            session=physical_session_config(iterations=self.iterations, noise=self.noise, seed=session_seed, path=path),
+            session=physical_session_config(iterations=self.iterations, noise=self.noise, seed=session_seed, path=path,
+                                            level=level, gamma=gamma),
             width=self.width,
             height=self.height,
             nx=self.grid,
@@ -194,13 +199,13 @@ def _raster(cfg: Table32Config, tumor: str, spacing: float, name: str, *, correc
     return [r for r, _ in rows]
 
 
-def _adaptive(cfg: Table32Config, tumor: str, name: str, *, path: str, lag: float,
-              on_trial: Callable[[], None] | None = None) -> MethodResult:
+def _adaptive(cfg: Table32Config, tumor: str, name: str, *, path: str, lag: float, level: str = "implicit",
+              gamma: float = protocol.GAMMA, on_trial: Callable[[], None] | None = None) -> MethodResult:
     res = MethodResult(name, tumor)
     for trial in range(cfg.trials):
         t0 = time.perf_counter()
         spec = cfg.run_spec(tumor, protocol="adaptive", spacing=cfg.spacing, probe_seed=cfg.seed * 1000 + trial + 1,
-                            session_seed=cfg.seed * 1000 + trial, path=path, lag=lag)
+                            session_seed=cfg.seed * 1000 + trial, path=path, lag=lag, level=level, gamma=gamma)
         curve: list[tuple[float, float]] = []
         robot, probe, shape = open_world(spec)
         if shape is None:
@@ -228,14 +233,14 @@ def _adaptive(cfg: Table32Config, tumor: str, name: str, *, path: str, lag: floa
 
 
 #: The rows of the table, in order.
-METHODS = ("raster", "raster 1/mm", "raster +lag", "ils-ucb", "travel+lag")
+METHODS = ("raster", "raster 1/mm", "raster +lag", "ils-ucb", "travel+lag", "travel+plateau")
 
 
 def run_table32(cfg: Table32Config | None = None, *, echo: Any = None, on_run: Callable[[str], None] | None = None) -> dict[str, list[MethodResult]]:
     """Run the protocol for each phantom; returns {tumor: rows in :data:`METHODS` order}:
-    raster, raster 1/mm, raster +lag, ILS-UCB (the thesis's rule) and travel+lag.
-    ``on_run(method)`` is called after each run (two rasters and ``cfg.trials`` trials of
-    each adaptive rule per phantom)."""
+    raster, raster 1/mm, raster +lag, ILS-UCB (the thesis's rule), travel+lag (the thesis's
+    level) and travel+plateau (the data-driven level). ``on_run(method)`` is called after
+    each run (two rasters and ``cfg.trials`` trials of each adaptive rule per phantom)."""
     cfg = cfg or Table32Config()
     out: dict[str, list[MethodResult]] = {}
     tick = on_run or (lambda _name: None)
@@ -247,6 +252,8 @@ def run_table32(cfg: Table32Config | None = None, *, echo: Any = None, on_run: C
         rows.append(_adaptive(cfg, tumor, "ils-ucb", path="points", lag=0.0, on_trial=lambda: tick("ils-ucb")))
         rows.append(_adaptive(cfg, tumor, "travel+lag", path="travel", lag=cfg.correction,
                               on_trial=lambda: tick("travel+lag")))
+        rows.append(_adaptive(cfg, tumor, "travel+plateau", path="travel", lag=cfg.correction, level=TRAVEL_LEVEL,
+                              gamma=TRAVEL_GAMMA, on_trial=lambda: tick("travel+plateau")))
         by = {r.method: r for r in rows}
         out[tumor] = [by[m] for m in METHODS]
         if echo:
@@ -257,21 +264,22 @@ def run_table32(cfg: Table32Config | None = None, *, echo: Any = None, on_run: C
 def claims(rows: list[MethodResult]) -> dict[str, bool]:
     """The claims one phantom's rows are checked against (names say what they compare)."""
     by = {r.method: r for r in rows}
-    raster, ils, travel = by["raster"], by["ils-ucb"], by["travel+lag"]
+    raster, ils, lagged, travel = by["raster"], by["ils-ucb"], by["travel+lag"], by["travel+plateau"]
     return {
         "ILS-UCB error no worse than raster": ils.mean("errors") <= raster.mean("errors"),
         "ILS-UCB >= 10x fewer selected points than raster measurements": raster.mean("measurements") >= 10 * ils.mean("selected"),
         "ILS-UCB shorter palpation time than raster": ils.mean("time_s") < raster.mean("time_s"),
-        "travel+lag error <= raster error / 2": travel.mean("errors") <= raster.mean("errors") / 2,
-        "travel+lag time <= raster time / 2": travel.mean("time_s") <= raster.mean("time_s") / 2,
-        "travel+lag error <= ILS-UCB error": travel.mean("errors") <= ils.mean("errors"),
-        "travel+lag time <= 0.7 x ILS-UCB time": travel.mean("time_s") <= 0.7 * ils.mean("time_s"),
+        "travel+lag shorter palpation time than ILS-UCB": lagged.mean("time_s") < ils.mean("time_s"),
+        "travel+plateau error <= raster error / 2": travel.mean("errors") <= raster.mean("errors") / 2,
+        "travel+plateau time <= raster time / 2": travel.mean("time_s") <= raster.mean("time_s") / 2,
+        "travel+plateau error <= ILS-UCB error": travel.mean("errors") <= ils.mean("errors"),
+        "travel+plateau time <= 0.7 x ILS-UCB time": travel.mean("time_s") <= 0.7 * ils.mean("time_s"),
     }
 
 
 def _fmt(r: MethodResult) -> str:
     err = f"{r.mean('errors'):.2f}" + (f" +- {r.std('errors'):.2f}" if len(r.errors) > 1 else "")
     return (
-        f"{r.method:<12} {r.mean('measurements'):>9.0f} {r.mean('selected'):>9.0f} {r.mean('path_m'):>8.2f} "
+        f"{r.method:<14} {r.mean('measurements'):>9.0f} {r.mean('selected'):>9.0f} {r.mean('path_m'):>8.2f} "
         f"{r.mean('time_s'):>9.0f} {err:>14}"
     )

@@ -6,7 +6,8 @@ and 5 mm/s, one sample per mm. The adaptive session starts from 16 points on a u
 grid and runs 20 batches of 10 (ILS-UCB, gamma = 0.5, alpha = 0.7); the raster's rows are
 2 mm apart. Batches are chosen with the path the probe slides (:data:`PATH_RULE`; the
 thesis's points-only rule is ``path="points"``). :func:`physical_session_config` is the
-protocol's session configuration;
+protocol's session configuration; :func:`travel_session_config` the travel-aware rule with
+the data-driven level (:data:`TRAVEL_LEVEL`, :data:`TRAVEL_GAMMA`), Table 3.2's new row;
 :class:`PhantomPose` where the simulated phantom lies in the robot frame.
 """
 
@@ -45,10 +46,13 @@ __all__ = [
     "OVERHEAD_S",
     "CANDIDATES",
     "FILTER_WINDOW",
+    "TRAVEL_LEVEL",
+    "TRAVEL_GAMMA",
     "PhantomPose",
     "PHANTOM_POSE",
     "region_corners",
     "physical_session_config",
+    "travel_session_config",
 ]
 
 #: The region, metres (u along the phantom's x axis, v along its y axis).
@@ -88,6 +92,15 @@ OVERHEAD_S = 0.1
 CANDIDATES = 200
 #: The PALP probe's moving average, samples at 300 Hz (the simulated probe's in Table 3.2).
 FILTER_WINDOW = 50
+#: The travel-aware rule with the data-driven level (:func:`travel_session_config`): the
+#: level is the midpoint of the sigmoid fitted to the samples (the inclusion's edge,
+#: :class:`palpate.gpas.levels.PlateauLevel`; alpha is only its start and fallback), and
+#: ILS-UCB weighs the distance to that level more than the thesis's gamma does: at the
+#: midpoint's lower level the unexplored healthy tissue, where the zero-mean GP is least
+#: certain, lies closer to the level, and gamma = 0.5 then sends the probe across the
+#: whole region on every batch; with 0.8 it follows the edge.
+TRAVEL_LEVEL = "plateau"
+TRAVEL_GAMMA = 0.8
 
 
 @dataclass(frozen=True)
@@ -138,23 +151,34 @@ def region_corners(width: float = WIDTH, height: float = HEIGHT) -> NDArray[np.f
 
 
 def physical_session_config(*, iterations: int = ITERATIONS, noise: float = NOISE, seed: int = 0,
-                            path: str = PATH_RULE) -> SessionConfig:
+                            path: str = PATH_RULE, level: str = "implicit", gamma: float = GAMMA) -> SessionConfig:
     """The session of the physical protocol: :data:`N_INITIAL` initial points on a uniform
     grid, ``iterations`` batches of :data:`BATCH_SIZE`, ILS-UCB with :data:`GAMMA`, boundary
     level :data:`ALPHA`; the GP's noise is :func:`palpate.gpas.config.gp_noise_for` of the
     measurement noise ``noise`` (fraction of the range). ``path``: ``"travel"`` (default)
     chooses each batch with the path the probe slides at :data:`SPEED`, sampling every
-    :data:`SPACING`; ``"points"`` is the thesis's rule."""
+    :data:`SPACING`; ``"points"`` is the thesis's rule. ``level``: the level rule
+    (:class:`palpate.gpas.config.LevelConfig`, ``"implicit"`` is the thesis's; alpha is
+    :data:`ALPHA` either way), ``gamma``: ILS-UCB's."""
     return SessionConfig(
         algorithm="ils-ucb",
-        gamma=GAMMA,
+        gamma=gamma,
         batch_size=BATCH_SIZE,
         n_initial=N_INITIAL,
         initial="grid",
         iterations=iterations,
         model=ModelConfig(lengthscale=LENGTHSCALE, noise_std=gp_noise_for(noise)),
-        level=LevelConfig(alpha=ALPHA),
+        level=LevelConfig(rule=level, alpha=ALPHA),  # type: ignore[arg-type]
         seed=seed,
         path=PathConfig(rule=path, speed=SPEED, spacing=SPACING, overhead_s=OVERHEAD_S,  # type: ignore[arg-type]
                         candidates=CANDIDATES),
     )
+
+
+def travel_session_config(*, iterations: int = ITERATIONS, noise: float = NOISE, seed: int = 0) -> SessionConfig:
+    """The physical protocol's session with travel-aware batches and the data-driven
+    level: :func:`physical_session_config` with ``path="travel"``, ``level=``
+    :data:`TRAVEL_LEVEL` and ``gamma=`` :data:`TRAVEL_GAMMA` (Table 3.2's
+    ``travel+plateau`` row)."""
+    return physical_session_config(iterations=iterations, noise=noise, seed=seed, path="travel", level=TRAVEL_LEVEL,
+                                   gamma=TRAVEL_GAMMA)
