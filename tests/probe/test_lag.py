@@ -74,6 +74,35 @@ def test_the_lag_between_opposite_passes_is_recovered(d: float) -> None:
     assert rise == pytest.approx(4e-3, abs=0.05e-3) and fall == pytest.approx(16e-3, abs=0.05e-3)
 
 
+def test_a_trailing_tail_pulls_the_whole_profile_correlation_away_from_the_edges() -> None:
+    """Each pass lags by ``d`` and, on top, half the reading relaxes slowly (over 3 mm)
+    behind every change, along the direction of travel, as drag would leave it: one
+    shift still brings both edges together (and it is more than ``d``: the tail delays
+    the edges too), the cross-correlation of the whole profile over-estimates that
+    shift by aligning the tails, and restricted to the edges' neighbourhood it agrees
+    with the edges."""
+    d = 0.4e-3
+    x = np.arange(0.0, 20e-3, 0.05e-3)
+
+    def tailed(v: np.ndarray) -> np.ndarray:
+        out, a = np.empty_like(v), 0.05e-3 / 3e-3
+        out[0] = v[0]
+        for i in range(1, len(v)):
+            out[i] = out[i - 1] + a * (v[i] - out[i - 1])
+        return 0.5 * v + 0.5 * out
+
+    bwd_x = x[::-1]
+    fwd, bwd = tailed(_profile(x - d)), tailed(_profile(bwd_x + d))
+    whole = pass_lag(x, fwd, bwd_x, bwd, max_lag_m=3e-3)
+    near = pass_lag(x, fwd, bwd_x, bwd, max_lag_m=3e-3, edge_window_m=0.5e-3)
+    assert whole.edge_distance_m > d + 0.1e-3
+    assert whole.edges_after_edge < 0.05e-3
+    assert whole.distance_m > whole.edge_distance_m + 0.1e-3
+    assert near.distance_m == pytest.approx(whole.edge_distance_m, abs=0.03e-3)
+    with pytest.raises(ConfigError, match="edge_window_m"):
+        pass_lag(x, fwd, bwd_x, bwd, edge_window_m=0.0)
+
+
 def test_passes_in_the_same_direction_are_refused() -> None:
     x = np.arange(0.0, 20e-3, 0.2e-3)
     with pytest.raises(DataError, match="same direction"):

@@ -22,3 +22,9 @@ def test_the_real_sweeps_edges_agree_once_the_lag_is_removed(dvrk_sweeps: tuple[
     # The cross-correlation and the edges agree on the order of the lag.
     assert 0.4 < p.edge_distance_m / p.distance_m < 1.0
     assert lag.samples == pytest.approx(p.distance_m / lag.step_m)
+    # The estimate is the edges' lag; the whole profile's cross-correlation is pulled away
+    # from it by the profile's shape away from the edges: restricted to 1 mm around the
+    # edges it lies between the two.
+    assert lag.lag_m == p.edge_distance_m
+    assert lag.windowed is not None
+    assert p.edge_distance_m < lag.windowed.distance_m < p.distance_m

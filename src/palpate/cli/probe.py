@@ -159,6 +159,8 @@ def _sweep_lag_entry(sweeps: list[str], trim_m: float, speed_mm_s: float | None)
         return {"error": str(exc)}
     p = lag.passes
     entry: dict[str, Any] = {
+        "lag_mm": lag.lag_m * 1e3,
+        "lag_samples": lag.lag_samples,
         "distance_mm": p.distance_m * 1e3,
         "samples": lag.samples,
         "correlation": p.correlation,
@@ -169,8 +171,12 @@ def _sweep_lag_entry(sweeps: list[str], trim_m: float, speed_mm_s: float | None)
         "rows": lag.rows,
         "filter_ms": lag.filter_s * 1e3,
     }
+    if lag.windowed is not None:
+        entry["edge_window_distance_mm"] = lag.windowed.distance_m * 1e3
+        entry["edges_apart_edge_window_corrected_mm"] = lag.windowed.edges_after * 1e3
     if speed_mm_s is not None:
-        entry["lag_ms"] = p.distance_m * 1e3 / speed_mm_s * 1e3
+        entry["lag_ms"] = lag.lag_m * 1e3 / speed_mm_s * 1e3
+        entry["distance_ms"] = p.distance_m * 1e3 / speed_mm_s * 1e3
     return entry
 
 
@@ -179,16 +185,18 @@ def _print_lag(console: Any, lag: dict[str, Any]) -> None:
         console.print(f"filter lag: not measured ({lag['error']})")
         return
     ms = f" = {lag['lag_ms']:.1f} ms at the given speed" if "lag_ms" in lag else ""
+    win = (f", {lag['edge_window_distance_mm']:.3f} mm within 1 mm of the edges"
+           if "edge_window_distance_mm" in lag else "")
     console.print(
         f"filter lag (forward vs backward, mean of {lag['rows']} rows over the inclusion): "
-        f"{lag['distance_mm']:.3f} mm = {lag['samples']:.2f} samples{ms} by cross-correlation "
-        f"(r = {lag['correlation']:.2f}); {lag['edge_distance_mm']:.3f} mm from the edges; "
+        f"{lag['lag_mm']:.3f} mm = {lag['lag_samples']:.2f} samples{ms} from the inclusion's edges; "
+        f"cross-correlation of the whole profile {lag['distance_mm']:.3f} mm (r = {lag['correlation']:.2f}){win}; "
         f"the filter's own: {lag['filter_ms']:.1f} ms (50 samples at 300 Hz)"
     )
     console.print(
         f"inclusion edges, forward vs backward: {lag['edges_apart_mm']:.2f} mm apart; "
-        f"{lag['edges_apart_corrected_mm']:.2f} mm after the cross-correlation's correction, "
-        f"{lag['edges_apart_edge_corrected_mm']:.2f} mm after the edges'"
+        f"{lag['edges_apart_edge_corrected_mm']:.2f} mm after the edges' correction, "
+        f"{lag['edges_apart_corrected_mm']:.2f} mm after the whole-profile cross-correlation's"
     )
 
 

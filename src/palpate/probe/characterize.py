@@ -386,17 +386,37 @@ class SweepLag:
     ``rows`` rows crossing the inclusion (paired by cross-track position);
     ``step_m``: the median distance between consecutive samples of those rows, so
     ``samples`` = ``passes.distance_m / step_m`` is the lag in samples of the log;
-    ``filter_s``: the lag the firmware filter's length and rate imply, seconds.
+    ``filter_s``: the lag the firmware filter's length and rate imply, seconds;
+    ``windowed``: the same cross-correlation restricted to ``edge_window_m`` around the
+    inclusion's edges (:func:`palpate.probe.lag.pass_lag`), None when not asked for.
+
+    The estimate, :attr:`lag_m`, is the lag of the edges (``passes.edge_distance_m``:
+    the one shift that brings the two directions' rising and falling edges together in
+    the least-squares sense); the whole-profile cross-correlation (``passes.distance_m``)
+    also aligns the profile's shape away from the edges, which differs between the
+    directions on a robot, and is reported beside it.
     """
 
     passes: PassLag
     step_m: float
     rows: int
     filter_s: float
+    windowed: PassLag | None = None
 
     @property
     def samples(self) -> float:
+        """The cross-correlation's lag in samples of the log."""
         return self.passes.distance_m / self.step_m
+
+    @property
+    def lag_m(self) -> float:
+        """The estimated one-way lag, metres along the direction of travel (the edges')."""
+        return self.passes.edge_distance_m
+
+    @property
+    def lag_samples(self) -> float:
+        """:attr:`lag_m` in samples of the log."""
+        return self.lag_m / self.step_m
 
 
 def sweep_lag(
@@ -407,12 +427,15 @@ def sweep_lag(
     step_m: float = 0.1e-3,
     smooth_m: float = 0.5e-3,
     max_lag_m: float = 6e-3,
+    edge_window_m: float | None = 1e-3,
 ) -> SweepLag:
     """The probe's lag from two sweep files run in opposite directions over the same
     lines: the ``rows`` rows of the first file with the most contrast (smoothed peak
     over median) are paired with the rows of the second nearest in cross-track
     position; each file's rows are averaged (each less its median) into one profile on
-    a ``step_m`` grid, and the two profiles go to :func:`palpate.probe.lag.pass_lag`."""
+    a ``step_m`` grid, and the two profiles go to :func:`palpate.probe.lag.pass_lag`
+    (once over the whole profile, and once within ``edge_window_m`` of the edges unless
+    it is None)."""
     if len(sweeps) != 2:
         raise DataError(f"the lag needs exactly two sweep files (one each way); got {len(sweeps)}")
     allpos = np.concatenate([s.position_m for s in sweeps])
@@ -460,5 +483,7 @@ def sweep_lag(
     p0 = profiles[0] if dirs[0] > 0 else profiles[0][::-1]
     p1 = profiles[1] if dirs[1] > 0 else profiles[1][::-1]
     passes = pass_lag(g0, p0, g1, p1, step_m=step_m / 2, smooth_m=smooth_m, max_lag_m=max_lag_m)
+    windowed = None if edge_window_m is None else pass_lag(g0, p0, g1, p1, step_m=step_m / 2, smooth_m=smooth_m,
+                                                           max_lag_m=max_lag_m, edge_window_m=edge_window_m)
     step = float(np.median(np.concatenate([np.abs(np.diff(r[0])) for r in (*first, *second)])))
-    return SweepLag(passes, step, len(first), filter_lag())
+    return SweepLag(passes, step, len(first), filter_lag(), windowed)

@@ -156,6 +156,7 @@ def pass_lag(
     step_m: float = 0.05e-3,
     max_lag_m: float = 6e-3,
     smooth_m: float = 0.5e-3,
+    edge_window_m: float | None = None,
 ) -> PassLag:
     """The one-way lag between two passes over the same line in opposite directions.
 
@@ -165,7 +166,10 @@ def pass_lag(
     so the passes agree once each is moved back by ``d``: the ``d`` in ``[0,
     max_lag_m]`` maximizing the correlation of the two profiles' derivatives on a
     ``step_m`` grid (smoothed over ``smooth_m``), refined by a parabola through the best
-    three.
+    three. ``edge_window_m``: correlate only within that distance of the inclusion's two
+    edges (each the midpoint of the two passes' :func:`edge_positions`, which the lag
+    does not move), so that the shape of the profile away from its edges does not
+    weigh in; None: the whole profile.
     """
     fp, fv = _clean(forward_pos, forward, "forward")
     bp, bv = _clean(backward_pos, backward, "backward")
@@ -177,13 +181,20 @@ def pass_lag(
     if hi - lo < 8 * step_m + 2 * max_lag_m:
         raise DataError("the passes barely overlap; they must cover the same line")
     grid = np.arange(lo, hi, step_m)
+    window = np.ones(len(grid), dtype=bool)
+    if edge_window_m is not None:
+        if not (math.isfinite(edge_window_m) and edge_window_m > 0):
+            raise ConfigError(f"edge_window_m must be None or a positive length in metres; got {edge_window_m!r}")
+        mid = (np.array(edge_positions(fp, fv, step_m=step_m, smooth_m=smooth_m))
+               + np.array(edge_positions(bp, bv, step_m=step_m, smooth_m=smooth_m))) / 2
+        window = np.min(np.abs(grid[:, None] - mid[None, :]), axis=1) <= edge_window_m
     ks = np.arange(0, int(round(max_lag_m / step_m)) + 1)
     scores = np.full(len(ks), -np.inf)
     for j, k in enumerate(ks):
         d = k * step_m
         gf = np.gradient(_profile(fp - df * d, fv, grid, smooth_m, step_m))
         gb = np.gradient(_profile(bp - db * d, bv, grid, smooth_m, step_m))
-        ok = np.isfinite(gf) & np.isfinite(gb)
+        ok = np.isfinite(gf) & np.isfinite(gb) & window
         if ok.sum() < 8:
             continue
         a, b = gf[ok] - gf[ok].mean(), gb[ok] - gb[ok].mean()
