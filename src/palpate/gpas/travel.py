@@ -131,8 +131,11 @@ class _LocalFantasy:
         self.m = 0
 
     def node(self, x: F64) -> int:
-        """The grid index of the cell holding ``x`` (2,) m."""
-        return int(self.nodes(x[None, :])[0])
+        """The grid index of the cell holding ``x`` (2,) m (:meth:`nodes` for one point,
+        in scalar arithmetic: the same truncation, without the array overhead)."""
+        ix = min(max(int((float(x[0]) - self.x0) / self.dx), 0), self.nx - 1)
+        iy = min(max(int((float(x[1]) - self.y0) / self.dy), 0), self.ny - 1)
+        return iy * self.nx + ix
 
     def nodes(self, P: F64) -> NDArray[np.intp]:
         """The grid indices (m,) of the cells holding ``P`` (m, 2) m."""
