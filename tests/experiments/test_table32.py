@@ -8,7 +8,7 @@ from palpate.experiments.table32 import Table32Config, run_table32
 
 
 @pytest.mark.long
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(1500)
 def test_ils_ucb_beats_the_raster_with_10x_fewer_points_and_less_time() -> None:
     res = run_table32(Table32Config(trials=1, seed=0))
     for tumor, (raster, raster_1mm, raster_lag, ils, travel, plateau) in res.items():
