@@ -266,11 +266,18 @@ class LevelConfig:
     ``"known"`` (``known``, measurement units: a calibrated probe) or ``"plateau"`` (the
     data-driven midpoint of a sigmoid fit, starting from and falling back to the implicit
     level with ``alpha``).
+
+    ``tilt`` (plateau rule only): after every completed batch, measure a linear drift of
+    the readings on the healthy samples far from the boundary and, where it is
+    significant, remove it from the mean and the values the level and the region are
+    taken from (:mod:`palpate.gpas.tilt`): the level then follows the drift. Not with a
+    trend model, which removes a drift itself.
     """
 
     rule: Literal["implicit", "known", "plateau"] = "implicit"
     alpha: float = 0.5
     known: float | None = None
+    tilt: bool = False
 
     def __post_init__(self) -> None:
         if self.rule not in ("implicit", "known", "plateau"):
@@ -281,6 +288,11 @@ class LevelConfig:
             raise ConfigError(f"level.known must be None or a finite level; got {self.known!r}")
         if self.rule == "known" and self.known is None:
             raise ConfigError("level.rule='known' needs level.known")
+        if not isinstance(self.tilt, bool):
+            raise ConfigError(f"level.tilt must be true or false; got {self.tilt!r}")
+        if self.tilt and self.rule != "plateau":
+            raise ConfigError(f"level.tilt measures the drift against the plateau fit and needs level.rule='plateau'; "
+                              f"got {self.rule!r}")
 
 
 @dataclass(frozen=True)
@@ -455,7 +467,7 @@ class SessionConfig:
 
     def acquisition(self) -> Acquisition | Schedule:
         """A fresh acquisition (or schedule) for one session."""
-        return parse_acquisition(self.algorithm, gamma=self.gamma)
+        return parse_acquisition(self.algorithm, gamma=self.gamma, noise=self.model.noise_std)
 
     @property
     def total_measurements(self) -> int:

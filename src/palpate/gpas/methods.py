@@ -109,6 +109,7 @@ _PLATEAU_CONFIDENCE = Confidence(kernels=("matern32",))
 _ADAPTIVE = replace(
     _PLATEAU,
     model=replace(_PLATEAU.model, trend_select=True),
+    level=replace(_PLATEAU.level, tilt=True),
     stop=replace(_PLATEAU.stop, radius=None),
     coverage=CoverageConfig(min_radius=3e-3, bound=0.05, per_batch=5, final_batches=0, extra_batches=2),
 )

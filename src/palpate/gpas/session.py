@@ -41,7 +41,9 @@ from palpate.gpas.evidence import prefer_trend, select_hyperparameters
 from palpate.gpas.levels import LevelRule, PlateauLevel, make_level_rule
 from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
+from palpate.gpas.plateau import PlateauFit, signed_distance_to_level
 from palpate.gpas.snapshot import Level, Posterior
+from palpate.gpas.tilt import TILT_CHI2, Tilt, estimate_tilt
 from palpate.gpas.travel import select_travel_batch
 
 __all__ = ["Session", "Plan", "WHOLE_GRID_POINTS"]
@@ -122,6 +124,8 @@ class Session:
             raise ConfigError(f"model.trend needs the exact GaussianProcess; the session uses {type(self.gp).__name__}")
         #: Whether the GP has a linear trend now (``model.trend_select`` may change it).
         self.trend: bool = cfg.model.trend
+        #: The drift of the readings removed from the posterior (``level.tilt``), or None.
+        self.tilt: Tilt | None = None
         self.acquisition = acquisition or cfg.acquisition()
         self.level_rule: LevelRule = level_rule or make_level_rule(cfg.level)
         self.iteration = 0
@@ -195,10 +199,11 @@ class Session:
         """A frozen snapshot of the current posterior (what level rules and reports read).
 
         Its ``mean`` is the posterior mean, or with ``model.trend`` the detrended mean
-        ``mu - (H beta - beta_0)`` (the fitted tilt removed, its offset kept).
+        ``mu - (H beta - beta_0)`` (the fitted tilt removed, its offset kept); with
+        ``level.tilt`` the measured drift :attr:`tilt` is removed from it and the values.
         """
         if self._posterior is None or self._posterior.version != self.gp.version:
-            self._posterior = Posterior.of(self.gp, self.workspace, trend=self.trend)
+            self._posterior = Posterior.of(self.gp, self.workspace, trend=self.trend, drift=self.tilt)
         return self._posterior
 
     def mean_for_level(self) -> F64:
@@ -438,6 +443,8 @@ class Session:
                     select_hyperparameters(self.gp, mc.kernel_select, mc.lengthscale_select)
                 elif mc.kernel_select is not None and isinstance(self.gp, GaussianProcess):
                     select_kernel(self.gp, mc.kernel_select)
+                if self.config.level.tilt:
+                    self._update_tilt()
                 self.history.append(
                     {
                         "iteration": pend.plan.iteration,
@@ -448,6 +455,7 @@ class Session:
                         "n_measurements": self.gp.n,
                         "kernel": getattr(getattr(self.gp, "hyper", None), "kernel", None),
                         "trend": self.trend,
+                        "tilt": None if self.tilt is None else list(self.tilt.slope),
                     }
                 )
                 self.path_length += pend.plan.tour_length
@@ -480,6 +488,30 @@ class Session:
         new.version = gp.version + 1
         self.gp = new
         self.trend = want
+
+    def _update_tilt(self) -> None:
+        """Measure the drift of the readings on the healthy samples far from the current
+        boundary (:func:`palpate.gpas.tilt.estimate_tilt`) and keep it when significant
+        (:data:`palpate.gpas.tilt.TILT_CHI2`); none with a trend model or without an
+        accepted plateau fit. A change of the drift changes the posterior's version."""
+        new: Tilt | None = self.tilt
+        if self.trend:
+            new = None
+        else:
+            try:
+                lvl = self.level_estimate()
+            except NoContrastError:
+                return
+            if not isinstance(lvl.fit, PlateauFit):
+                return
+            post = self.posterior()
+            d = signed_distance_to_level(post.X, post.mean, self.workspace, float(lvl.value))
+            est = estimate_tilt(post.X, post.values, d, lvl.fit, self.workspace.bounds, current=self.tilt)
+            new = est if est.chi2 > TILT_CHI2 else None
+        if new is None and self.tilt is None:
+            return
+        self.tilt = new
+        self.gp.version += 1  # the posterior's mean and values change with the drift
 
     def state(self) -> dict[str, Any]:
         """A JSON-friendly summary of the session's progress."""

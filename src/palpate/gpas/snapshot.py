@@ -8,6 +8,7 @@ anything the snapshot does not declare.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -125,8 +126,11 @@ class Posterior:
         return self._model.grid_covariance(indices)
 
     @classmethod
-    def of(cls, model: GridModel, workspace: Workspace, *, trend: bool = False) -> Posterior:
-        """The snapshot of ``model`` (detrended when ``trend``; exact GP only)."""
+    def of(cls, model: GridModel, workspace: Workspace, *, trend: bool = False,
+           drift: Callable[[F64], F64] | None = None) -> Posterior:
+        """The snapshot of ``model`` (detrended when ``trend``; exact GP only), with
+        ``drift(points (m, 2)) -> (m,)`` (a measured drift of the readings,
+        :class:`palpate.gpas.tilt.Tilt`) removed from ``mean`` and ``values``."""
         exact = isinstance(model, GaussianProcess)
         mu = model.grid_mean
         y = np.array(model.y, dtype=np.float64) if model.n else np.empty(0)
@@ -138,6 +142,10 @@ class Posterior:
             mu = mu - (model.grid_trend() - model.beta()[0])
             if model.n:
                 values = y - (model.trend(model.X) - model.beta()[0])
+        if drift is not None:
+            mu = mu - drift(workspace.grid)
+            if model.n:
+                values = values - drift(X)
         hyper: Any = getattr(model, "hyper", None)
         if not isinstance(hyper, GPHyperparameters):
             hyper = GPHyperparameters()
