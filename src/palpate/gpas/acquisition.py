@@ -29,7 +29,7 @@ from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtr, owens_t
+from scipy.special import ndtr
 
 from palpate.errors import ConfigError
 
@@ -39,7 +39,6 @@ __all__ = [
     "UCB",
     "ILSUCB",
     "MisclassificationProbability",
-    "MisclassificationReduction",
     "Straddle",
     "LSEAmbiguity",
     "IntersectedLSE",
@@ -141,39 +140,6 @@ class MisclassificationProbability:
             z = -np.abs(mu - level) / sigma
         z = np.where(np.isnan(z), 0.0, z)
         return np.asarray(ndtr(z), dtype=np.float64) + 1e-9 * sigma / scale
-
-
-@dataclass(frozen=True)
-class MisclassificationReduction:
-    """Expected drop of the misclassification probability at ``x`` from one noisy
-    measurement there.
-
-    ``a(x) = Phi(-|m| / sigma) - E[Phi(-|m'| / sigma')]``: after a measurement with noise
-    std ``tau`` at ``x`` the posterior std there is ``sigma' = sigma tau / sqrt(sigma^2 +
-    tau^2)`` and the mean ``m'`` is normal about ``m = mu - h`` with variance ``sigma^2 -
-    sigma'^2``; the expectation has the closed form ``2 T(|m| / sigma, tau / sigma)``
-    (Owen's T function). Without noise it is the misclassification probability itself;
-    with noise it discounts points whose ``sigma`` is already small against ``tau``,
-    where one more measurement settles little, so the batch spreads along the whole
-    boundary instead of piling onto the stretch nearest the contour. ``noise``: ``tau``
-    as a fraction of the observed range ``scale`` (the GP's ``noise_std``). The local,
-    one-step form of the stepwise-uncertainty-reduction criteria of Bect et al. (2012).
-    """
-
-    monotone_in_sigma: ClassVar[bool] = True
-
-    noise: float = 0.01
-    name: str = "misclassification-reduction"
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.noise, int | float) and math.isfinite(self.noise) and self.noise > 0):
-            raise ConfigError(f"misclassification-reduction needs a positive noise std; got {self.noise!r}")
-
-    def __call__(self, mu: F64, sigma: F64, *, level: float, scale: float) -> F64:
-        tau = self.noise * scale
-        s = np.maximum(np.asarray(sigma, dtype=np.float64), 1e-12 * scale)
-        z = np.abs(np.asarray(mu, dtype=np.float64) - level) / s
-        return ndtr(-z) - 2.0 * owens_t(z, tau / s) + 1e-9 * s / scale
 
 
 @dataclass(frozen=True)
@@ -339,14 +305,11 @@ class Schedule:
         return self.stages[-1][0](mu, sigma, level=level, scale=scale)
 
 
-ACQUISITIONS = ("evr", "ucb", "ils-ucb", "misclassification", "misclassification-reduction", "straddle", "lse",
-                "lse-intersect")
+ACQUISITIONS = ("evr", "ucb", "ils-ucb", "misclassification", "straddle", "lse", "lse-intersect")
 
 
-def make_acquisition(name: str, *, gamma: float = 0.5, noise: float = 0.01) -> Acquisition:
-    """An acquisition by name (one of :data:`ACQUISITIONS`; ``mcp`` = misclassification,
-    ``mcr`` = misclassification-reduction); ``noise`` the measurement noise std as a fraction
-    of the observed range (used by misclassification-reduction)."""
+def make_acquisition(name: str, *, gamma: float = 0.5) -> Acquisition:
+    """An acquisition by name (one of :data:`ACQUISITIONS`; ``mcp`` = misclassification)."""
     key = name.lower().replace("_", "-")
     if key == "evr":
         return EVR()
@@ -356,8 +319,6 @@ def make_acquisition(name: str, *, gamma: float = 0.5, noise: float = 0.01) -> A
         return ILSUCB(gamma)
     if key in ("misclassification", "mcp"):
         return MisclassificationProbability()
-    if key in ("misclassification-reduction", "mcr"):
-        return MisclassificationReduction(noise)
     if key == "straddle":
         return Straddle()
     if key == "lse":
@@ -367,7 +328,7 @@ def make_acquisition(name: str, *, gamma: float = 0.5, noise: float = 0.01) -> A
     raise ConfigError(f"unknown acquisition {name!r}; expected one of {', '.join(ACQUISITIONS)}")
 
 
-def parse_acquisition(spec: str, *, gamma: float = 0.5, noise: float = 0.01) -> Acquisition | Schedule:
+def parse_acquisition(spec: str, *, gamma: float = 0.5) -> Acquisition | Schedule:
     """An acquisition or a :class:`Schedule` from a string.
 
     ``"ils-ucb"`` is one acquisition; ``"ils-ucb:3,misclassification"`` is ILS-UCB for
@@ -379,7 +340,7 @@ def parse_acquisition(spec: str, *, gamma: float = 0.5, noise: float = 0.01) -> 
         raise ConfigError(f"acquisition spec must be a non-empty string; got {spec!r}")
     parts = [p.strip() for p in spec.split(",")]
     if len(parts) == 1 and ":" not in parts[0]:
-        return make_acquisition(parts[0], gamma=gamma, noise=noise)
+        return make_acquisition(parts[0], gamma=gamma)
     stages: list[tuple[Acquisition, int]] = []
     for i, part in enumerate(parts):
         name, sep, count = part.partition(":")
@@ -392,5 +353,5 @@ def parse_acquisition(spec: str, *, gamma: float = 0.5, noise: float = 0.01) -> 
             k = int(count) if sep else 0
         except ValueError:
             raise ConfigError(f"stage count in {part!r} of schedule {spec!r} must be an integer") from None
-        stages.append((make_acquisition(name, gamma=gamma, noise=noise), k))
+        stages.append((make_acquisition(name, gamma=gamma), k))
     return Schedule(tuple(stages))

@@ -467,7 +467,7 @@ class SessionConfig:
 
     def acquisition(self) -> Acquisition | Schedule:
         """A fresh acquisition (or schedule) for one session."""
-        return parse_acquisition(self.algorithm, gamma=self.gamma, noise=self.model.noise_std)
+        return parse_acquisition(self.algorithm, gamma=self.gamma)
 
     @property
     def total_measurements(self) -> int:

@@ -7,7 +7,9 @@ A GP trend model (``model.trend``) removes such a drift but costs the GP three
 parameters, and the evidence cannot tell a drift of a tenth of the contrast from what a
 GP of a few mm lengthscale absorbs anyway. This module measures the drift where it is
 plain to see: on the healthy tissue far from the estimated boundary, where the plateau
-fit (:mod:`palpate.gpas.plateau`) predicts a flat ``low``.
+fit (:mod:`palpate.gpas.plateau`) predicts a flat ``low`` (4 mm out, the thesis's sigmoid
+has risen by less than 0.4 % of the contrast; a concave boundary's two sides add their
+tails there).
 
 :func:`estimate_tilt` regresses the residuals ``y_i - fit(d_i)`` of those samples on the
 normalised surface coordinates ``[1, u - 1/2, v - 1/2]`` (``u, v`` in [0, 1] across the
@@ -39,7 +41,7 @@ F64 = NDArray[np.float64]
 TILT_CHI2 = 18.0
 #: Least distance, metres, from the estimated boundary of the samples the drift is
 #: measured on (also at least four sigmoid widths ``4 / k``).
-FAR_FROM_EDGE = 1.5e-3
+FAR_FROM_EDGE = 4e-3
 #: Fewest healthy samples far from the boundary needed to measure a drift.
 MIN_FAR_SAMPLES = 12
 
@@ -86,7 +88,8 @@ def estimate_tilt(
     ``X`` (n, 2) metres and ``values`` (n,) the samples with the ``current`` drift
     already removed; ``distance`` (n,) their signed distances (metres, positive inside)
     to the boundary ``fit`` was made on. The samples outside by at least
-    ``max(FAR_FROM_EDGE, 4 / fit.slope)`` are regressed on ``[1, u - 1/2, v - 1/2]``
+    ``max(FAR_FROM_EDGE, 4 / fit.slope)`` have their residuals ``values - fit(distance)``
+    regressed on ``[1, u - 1/2, v - 1/2]``
     (ordinary least squares, the residual variance estimated from them); the result is
     ``current`` plus that slope, its ``chi2`` the slope's Wald statistic against zero
     (``0`` with too few samples, or without spread in ``u, v``).
@@ -103,7 +106,7 @@ def estimate_tilt(
     x0, y0, x1, y1 = bounds
     u = (P[far, 0] - x0) / (x1 - x0) - 0.5
     v = (P[far, 1] - y0) / (y1 - y0) - 0.5
-    r = y[far] - fit.low
+    r = y[far] - fit.predict(d[far])
     H = np.column_stack([np.ones(len(r)), u, v])
     try:
         coef, *_ = np.linalg.lstsq(H, r, rcond=None)
