@@ -160,7 +160,7 @@ def test_the_default_method() -> None:
     cfg = m.config
     assert cfg.model.trend_select and not cfg.model.trend
     assert cfg.model.kernel_select == ("se", "matern52")
-    assert cfg.level.rule == "plateau"
+    assert cfg.level.rule == "plateau" and cfg.level.tilt
     assert cfg.coverage == CoverageConfig(min_radius=3e-3, bound=0.05, per_batch=5, final_batches=0, extra_batches=2)
     assert cfg.stop.radius is None
     assert SessionConfig.from_dict(cfg.to_dict()) == cfg

@@ -8,10 +8,12 @@ trial by trial (common random numbers).
 name                   what it is
 =====================  ========================================================================
 ``adaptive``           the default: ``plateau`` whose model (a linear trend or none; SE or
-                       Matern 5/2) is chosen by evidence after every batch, with the
-                       coverage rule (no stiff disk of 3 mm radius left unseen with
-                       probability above 0.05, :mod:`palpate.gpas.coverage`) and confident
-                       sets over the whole workspace (unexplored tissue is unknown)
+                       Matern 5/2) is chosen by evidence after every batch, whose level
+                       follows a drift of the readings measured on the healthy tissue
+                       (:mod:`palpate.gpas.tilt`), with the coverage rule (no stiff disk
+                       of 3 mm radius left unseen with probability above 0.05,
+                       :mod:`palpate.gpas.coverage`) and confident sets over the whole
+                       workspace (unexplored tissue is unknown)
 ``ils-ucb``            the thesis: ILS-UCB, implicit level, 2.5 mm Matern 3/2 (the baseline)
 ``evr``, ``ucb``       the thesis's other two algorithms
 ``plateau``            data-driven: 2 EVR batches (exploration), then misclassification
@@ -121,7 +123,8 @@ METHODS: Mapping[str, Method] = MappingProxyType({
     m.name: m
     for m in (
         Method(DEFAULT_METHOD, "the default: plateau level, 2 EVR batches then misclassification probability, "
-               "trend or none and SE or Matern 5/2 by evidence after each batch, coverage of every 3 mm tumor, "
+               "trend or none and SE or Matern 5/2 by evidence after each batch, the level following a measured "
+               "drift, coverage of every 3 mm tumor, "
                "confident sets over the whole workspace", _ADAPTIVE, _ADAPTIVE_CONFIDENCE),
         Method("evr", "thesis: expected variance reduction (pure exploration)", SessionConfig(algorithm="evr")),
         Method("ucb", "thesis: upper confidence bound", SessionConfig(algorithm="ucb")),
