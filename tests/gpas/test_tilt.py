@@ -49,6 +49,15 @@ def test_no_drift_is_not_significant_and_samples_near_the_edge_are_ignored() -> 
     assert t.chi2 == 0.0 and t.slope == (0.0, 0.0)
 
 
+def test_a_tumor_not_yet_found_is_not_a_drift() -> None:
+    X, y, d = _samples(60, (0.0, 0.0), 0.01, 3)
+    corner = (X[:, 0] > 0.04) & (X[:, 1] > 0.015)  # stiff tissue far outside the estimated region
+    assert corner.sum() >= 3
+    y = np.where(corner, 1.0, y)
+    t = estimate_tilt(X, y, d, FIT, BOUNDS)
+    assert t.chi2 < TILT_CHI2 and max(abs(v) for v in t.slope) < 0.02
+
+
 def test_tilt_validation() -> None:
     with pytest.raises(ConfigError, match="bounds"):
         Tilt((0.1, 0.0), (0.0, 0.0, 0.0, 0.025))

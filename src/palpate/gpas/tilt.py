@@ -44,6 +44,10 @@ TILT_CHI2 = 18.0
 FAR_FROM_EDGE = 4e-3
 #: Fewest healthy samples far from the boundary needed to measure a drift.
 MIN_FAR_SAMPLES = 12
+#: Samples whose residual exceeds this fraction of the fitted contrast (plus three robust
+#: standard deviations) are left out: stiff tissue far outside the region (a tumor not yet
+#: found) is not a drift.
+OUTLIER_CONTRAST = 0.25
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,9 @@ def estimate_tilt(
     to the boundary ``fit`` was made on. The samples outside by at least
     ``max(FAR_FROM_EDGE, 4 / fit.slope)`` have their residuals ``values - fit(distance)``
     regressed on ``[1, u - 1/2, v - 1/2]``
-    (ordinary least squares, the residual variance estimated from them); the result is
+    (ordinary least squares, the residual variance estimated from them; residuals more
+    than ``OUTLIER_CONTRAST`` of the contrast plus three robust standard deviations from
+    their median are left out: a tumor not yet found); the result is
     ``current`` plus that slope, its ``chi2`` the slope's Wald statistic against zero
     (``0`` with too few samples, or without spread in ``u, v``).
     """
@@ -103,10 +109,16 @@ def estimate_tilt(
     far = np.isfinite(d) & (d <= -max(FAR_FROM_EDGE, 4.0 / fit.slope))
     if int(far.sum()) < MIN_FAR_SAMPLES:
         return Tilt(tuple(base), bounds, 0.0)
-    x0, y0, x1, y1 = bounds
-    u = (P[far, 0] - x0) / (x1 - x0) - 0.5
-    v = (P[far, 1] - y0) / (y1 - y0) - 0.5
     r = y[far] - fit.predict(d[far])
+    # A stiff sample far outside the region is a tumor not yet found, not a drift.
+    mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+    keep = np.abs(r - np.median(r)) <= OUTLIER_CONTRAST * (fit.high - fit.low) + 3.0 * mad
+    if int(keep.sum()) < MIN_FAR_SAMPLES:
+        return Tilt(tuple(base), bounds, 0.0)
+    x0, y0, x1, y1 = bounds
+    u = (P[far, 0][keep] - x0) / (x1 - x0) - 0.5
+    v = (P[far, 1][keep] - y0) / (y1 - y0) - 0.5
+    r = r[keep]
     H = np.column_stack([np.ones(len(r)), u, v])
     try:
         coef, *_ = np.linalg.lstsq(H, r, rcond=None)
