@@ -64,8 +64,6 @@ def test_tilt_validation() -> None:
     with pytest.raises(ConfigError, match="slope"):
         Tilt((float("nan"), 0.0), BOUNDS)
     with pytest.raises(ConfigError, match="level.tilt"):
-        LevelConfig(rule="implicit", tilt=True)
-    with pytest.raises(ConfigError, match="level.tilt"):
         LevelConfig(rule="plateau", tilt="yes")  # type: ignore[arg-type]
 
 

@@ -163,6 +163,7 @@ def _run_and_report(
         "hidden_tumor": {"probability": hidden, "min_radius_mm": config.coverage.min_radius * 1e3,
                          "bound": config.coverage.bound},
         "trend": session.trend, "kernel": session.posterior().kernel,
+        "tilt": None if session.tilt is None else list(session.tilt.slope),
         "confident": {**conf.summary(), "inside_in_tumor": inside_ok, "outside_outside_tumor": outside_ok,
                       "inside_excess_mm2": inside_excess, "outside_excess_mm2": outside_excess},
         "level_fallbacks": fallbacks, "n_level_fallback_warnings": n_fallbacks,
@@ -192,6 +193,8 @@ def _run_and_report(
         f"found {regions.text()}; probability of an unseen tumor of radius ≥ {config.coverage.min_radius * 1e3:g} mm "
         f"≤ {hidden:.3f}" + (f" (bound {bound:g}{'' if hidden <= bound else ', NOT met'})" if bound is not None else "")
         + f"; model: {'linear trend' if session.trend else 'no trend'}, {session.posterior().kernel} kernel"
+        + (f"; level follows a drift of {session.tilt.slope[0]:+.3g} / {session.tilt.slope[1]:+.3g} across the "
+           "workspace (x / y)" if session.tilt is not None else "")
     )
     if session.stopped:
         con.print(f"stopped early after {session.n_measurements} measurements: {session.stopped}")

@@ -267,7 +267,8 @@ class LevelConfig:
     data-driven midpoint of a sigmoid fit, starting from and falling back to the implicit
     level with ``alpha``).
 
-    ``tilt`` (plateau rule only): after every completed batch, measure a linear drift of
+    ``tilt`` (with the plateau rule; no effect with the others, which have no fit to
+    measure against): after every completed batch, measure a linear drift of
     the readings on the healthy samples far from the boundary and, where it is
     significant, remove it from the mean and the values the level and the region are
     taken from (:mod:`palpate.gpas.tilt`): the level then follows the drift. Not with a
@@ -290,9 +291,6 @@ class LevelConfig:
             raise ConfigError("level.rule='known' needs level.known")
         if not isinstance(self.tilt, bool):
             raise ConfigError(f"level.tilt must be true or false; got {self.tilt!r}")
-        if self.tilt and self.rule != "plateau":
-            raise ConfigError(f"level.tilt measures the drift against the plateau fit and needs level.rule='plateau'; "
-                              f"got {self.rule!r}")
 
 
 @dataclass(frozen=True)
