@@ -42,6 +42,7 @@ def test_simulate_json_with_a_wkt_tumor(runner, tmp_path):
     coverage_batches = len(out["history"]) - 4  # after the initial design and 3 iterations
     assert 0 <= coverage_batches <= 2 and (coverage_batches == 0) == (extra == 0)
     assert out["hidden_tumor"]["probability"] <= 0.05 or coverage_batches == 2
+    assert out["tilt"] is None  # no drift without a bias
 
 
 def test_simulate_with_the_real_phantom_mask(runner, recordings):
