@@ -266,11 +266,19 @@ class LevelConfig:
     ``"known"`` (``known``, measurement units: a calibrated probe) or ``"plateau"`` (the
     data-driven midpoint of a sigmoid fit, starting from and falling back to the implicit
     level with ``alpha``).
+
+    ``tilt`` (with the plateau rule; no effect with the others, which have no fit to
+    measure against): after every completed batch, measure a linear drift of
+    the readings on the healthy samples far from the boundary and, where it is
+    significant, remove it from the mean and the values the level and the region are
+    taken from (:mod:`palpate.gpas.tilt`): the level then follows the drift. Not with a
+    trend model, which removes a drift itself.
     """
 
     rule: Literal["implicit", "known", "plateau"] = "implicit"
     alpha: float = 0.5
     known: float | None = None
+    tilt: bool = False
 
     def __post_init__(self) -> None:
         if self.rule not in ("implicit", "known", "plateau"):
@@ -281,6 +289,8 @@ class LevelConfig:
             raise ConfigError(f"level.known must be None or a finite level; got {self.known!r}")
         if self.rule == "known" and self.known is None:
             raise ConfigError("level.rule='known' needs level.known")
+        if not isinstance(self.tilt, bool):
+            raise ConfigError(f"level.tilt must be true or false; got {self.tilt!r}")
 
 
 @dataclass(frozen=True)
