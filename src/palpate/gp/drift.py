@@ -79,6 +79,10 @@ class DriftOptions:
     drift_lengthscale_max: float = 0.5
     max_bins: int = 400
     penalty: float = 0.5
+    healthy_passes: int = 4
+    healthy_level: float = 0.3
+    healthy_min_fraction: float = 0.2
+    healthy_refit: bool = True
 
     def __post_init__(self) -> None:
         if not self.models or any(m not in DRIFT_MODELS for m in self.models):
@@ -201,6 +205,20 @@ class _Problem:
         g = np.array([-0.5 * float(np.sum(W * G)) for G in grads])
         return nll, g
 
+    def subset(self, keep: NDArray[np.bool_]) -> _Problem:
+        """The problem on the bins ``keep`` only."""
+        return _Problem(self.X[keep], self.y[keep], self.w[keep], self.slide[keep], self.s[keep])
+
+    def map_mean(self, theta: F64, y: F64) -> F64:
+        """Posterior mean (n,) of ``c + f`` at the bins given bin values ``y`` with the
+        map part of ``theta`` only (no baseline terms): a smooth, denoised map."""
+        p = np.exp(theta)
+        a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
+        Kf = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a)
+        K = Kf + np.diag(p[3] ** 2 / self.w)
+        K[np.diag_indices_from(K)] += 1e-8
+        return np.asarray(Kf @ cho_solve(cho_factor(K, lower=True, check_finite=False), y, check_finite=False))
+
     def posterior_alpha(self, theta: F64, model: str) -> F64:
         p = np.exp(theta)
         a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
@@ -300,17 +318,44 @@ def fit_drift(
     chosen: DriftModel = max(scores, key=lambda m: scores[m])  # type: ignore[arg-type,return-value]
     baseline = np.zeros(len(v))
     if chosen != "none":
-        theta = fitted[chosen]
-        p = np.exp(theta)
-        alpha = prob.posterior_alpha(theta, chosen)
-        for k in np.unique(r):
-            m = r == k
-            mb = rb == k
-            if not mb.any():
-                continue
-            b = np.full(int(m.sum()), p[4] ** 2 * float(alpha[mb].sum()))
-            if chosen == "drift":
-                kd, _ = _m32(np.abs(s[m][:, None] - sb[mb][None, :]), p[6])
-                b = b + p[5] ** 2 * (kd @ alpha[mb])
-            baseline[m] = b * scale
+        theta = theta_h = fitted[chosen]
+        sub = prob
+        keep = np.ones(prob.n, dtype=bool)
+        for _ in range(opt.healthy_passes):
+            fmap = prob.map_mean(theta, prob.y - _baseline_at(sub, theta_h, chosen, rb, sb))
+            lo_m, hi_m = np.quantile(fmap, [0.02, 0.98])
+            new = fmap < lo_m + opt.healthy_level * (hi_m - lo_m)
+            for k in np.unique(rb):
+                mb = rb == k
+                if new[mb].sum() < max(3, opt.healthy_min_fraction * mb.sum()):
+                    new[mb] = True
+            if np.array_equal(new, keep):
+                break
+            keep = new
+            sub = prob.subset(keep)
+            if opt.healthy_refit:
+                res = minimize(sub.nll, theta_h, args=(chosen,), jac=True, method="L-BFGS-B",
+                               bounds=[tuple(np.log(bounds[k])) for k in _PARAMS[chosen]], options={"maxiter": 80})
+                theta_h = np.asarray(res.x)
+        baseline = _baseline_at(sub, theta_h, chosen, r, s) * scale
+    return DriftFit(chosen, scores, hyper, baseline, prob.n)
+
+
+def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp], s: F64) -> F64:
+    """Posterior mean baseline (m,) of ``model`` at samples on ``slide`` (m,) at path
+    length ``s`` (m,), given the bins of ``prob`` (normalised units)."""
+    p = np.exp(theta)
+    alpha = prob.posterior_alpha(theta, model)
+    out = np.zeros(len(slide))
+    for k in np.unique(slide):
+        m = slide == k
+        mb = prob.slide == k
+        if not mb.any():
+            continue
+        b = np.full(int(m.sum()), p[4] ** 2 * float(alpha[mb].sum()))
+        if model == "drift":
+            kd, _ = _m32(np.abs(s[m][:, None] - prob.s[mb][None, :]), p[6])
+            b = b + p[5] ** 2 * (kd @ alpha[mb])
+        out[m] = b
+    return out
     return DriftFit(chosen, scores, hyper, baseline, prob.n)
