@@ -83,6 +83,10 @@ class DriftOptions:
     healthy_level: float = 0.3
     healthy_min_fraction: float = 0.2
     healthy_refit: bool = True
+    max_steps: int = 1000
+    step_min_gain: float = 100.0
+    step_min_noise: float = 6.0
+    step_min_bins: int = 3
 
     def __post_init__(self) -> None:
         if not self.models or any(m not in DRIFT_MODELS for m in self.models):
@@ -148,6 +152,51 @@ def path_length(points: ArrayLike, slide: ArrayLike) -> F64:
     return out
 
 
+def _step_basis(steps: tuple[tuple[int, float], ...], slide: NDArray[np.intp], s: F64) -> F64:
+    """Indicators (m, J) of the samples past each step ``(slide, path length m)``."""
+    H = np.zeros((len(s), len(steps)))
+    for j, (k, at) in enumerate(steps):
+        H[:, j] = (slide == k) & (s > at)
+    return H
+
+
+def _find_steps(z: F64, var: F64, slide: NDArray[np.intp], s: F64, *, min_gain: float, min_step: float,
+                min_bins: int) -> tuple[tuple[int, float], ...]:
+    """The best single step of each slide in the residuals ``z`` (n,) with variances
+    ``var`` (n,), over a straight line along the slide (so a ramp is not taken for a
+    step): kept where it explains more than ``min_gain`` (chi-square units) and its
+    height is at least ``min_step``; each side keeps ``min_bins`` bins."""
+    out = []
+    for k in np.unique(slide):
+        idx = np.flatnonzero(slide == k)
+        idx = idx[np.argsort(s[idx])]
+        n = len(idx)
+        if n < 2 * min_bins + 2:
+            continue
+        sw = 1.0 / np.sqrt(var[idx])
+        A = np.column_stack([np.ones(n), s[idx] - s[idx].mean()]) * sw[:, None]
+        Q, _ = np.linalg.qr(A)
+        rz = z[idx] * sw
+        rz = rz - Q @ (Q.T @ rz)
+        best = (0.0, 0.0, -1)
+        for j in range(min_bins, n - min_bins + 1):
+            h = np.zeros(n)
+            h[j:] = 1.0
+            rh = h * sw
+            rh = rh - Q @ (Q.T @ rh)
+            hh = float(rh @ rh)
+            if hh <= 0:
+                continue
+            c = float(rh @ rz) / hh
+            g = c * c * hh
+            if g > best[0]:
+                best = (g, c, j)
+        g, c, j = best
+        if j > 0 and g > min_gain and abs(c) >= min_step:
+            out.append((int(k), 0.5 * float(s[idx[j - 1]] + s[idx[j]])))
+    return tuple(out)
+
+
 def _m32(d: F64, ell: float) -> tuple[F64, F64]:
     """Matern 3/2 correlation of distances ``d`` and its derivative in log ``ell``."""
     a = _S3 * d / ell
@@ -165,12 +214,16 @@ def _pairwise(A: F64) -> F64:
 class _Problem:
     """The binned observations and their fixed distance matrices."""
 
-    def __init__(self, X: F64, y: F64, w: F64, slide: NDArray[np.intp], s: F64) -> None:
-        self.X, self.y, self.w, self.slide, self.s = X, y, w, slide, s
+    def __init__(self, X: F64, y: F64, w: F64, slide: NDArray[np.intp], s: F64,
+                 steps: tuple[tuple[int, float], ...] = ()) -> None:
+        self.X, self.y, self.w, self.slide, self.s, self.steps = X, y, w, slide, s, steps
         self.n = len(y)
         self.Du2 = (X[:, 0][:, None] - X[:, 0][None, :]) ** 2
         self.Dv2 = (X[:, 1][:, None] - X[:, 1][None, :]) ** 2
+        self.H = _step_basis(steps, slide, s)
         self.same = (slide[:, None] == slide[None, :]).astype(np.float64)
+        # the steps: a fixed, broad prior (unit variance in normalised readings)
+        self.KH = self.H @ self.H.T
         self.Ds = np.abs(s[:, None] - s[None, :])
 
     def nll(self, theta: F64, model: str) -> tuple[float, F64]:
@@ -183,7 +236,7 @@ class _Problem:
         kf = (1.0 + a) * e
         K = 1.0 + sf * sf * kf
         grads = [2 * sf * sf * kf, sf * sf * 3 * e * qu, sf * sf * 3 * e * qv, np.diag(2 * sn * sn / self.w)]
-        K = K + np.diag(sn * sn / self.w)
+        K = K + np.diag(sn * sn / self.w) + self.KH
         if model in ("offset", "drift"):
             so = p[4]
             K = K + so * so * self.same
@@ -207,22 +260,26 @@ class _Problem:
 
     def subset(self, keep: NDArray[np.bool_]) -> _Problem:
         """The problem on the bins ``keep`` only."""
-        return _Problem(self.X[keep], self.y[keep], self.w[keep], self.slide[keep], self.s[keep])
+        return _Problem(self.X[keep], self.y[keep], self.w[keep], self.slide[keep], self.s[keep], self.steps)
 
-    def map_mean(self, theta: F64, y: F64) -> F64:
+    def with_steps(self, steps: tuple[tuple[int, float], ...]) -> _Problem:
+        return _Problem(self.X, self.y, self.w, self.slide, self.s, steps)
+
+    def map_mean(self, theta: F64, y: F64, noise: float = 0.0) -> F64:
         """Posterior mean (n,) of ``c + f`` at the bins given bin values ``y`` with the
-        map part of ``theta`` only (no baseline terms): a smooth, denoised map."""
+        map part of ``theta`` only (no baseline terms) and a noise of at least ``noise``: a
+        smooth, denoised map."""
         p = np.exp(theta)
         a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
         Kf = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a)
-        K = Kf + np.diag(p[3] ** 2 / self.w)
+        K = Kf + np.diag(max(p[3], noise) ** 2 / self.w)
         K[np.diag_indices_from(K)] += 1e-8
         return np.asarray(Kf @ cho_solve(cho_factor(K, lower=True, check_finite=False), y, check_finite=False))
 
     def posterior_alpha(self, theta: F64, model: str) -> F64:
         p = np.exp(theta)
         a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
-        K = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a) + np.diag(p[3] ** 2 / self.w)
+        K = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a) + np.diag(p[3] ** 2 / self.w) + self.KH
         if model in ("offset", "drift"):
             K = K + p[4] ** 2 * self.same
         if model == "drift":
@@ -241,6 +298,17 @@ def _bin(X: F64, y: F64, slide: NDArray[np.intp], s: F64, cell: float) -> tuple[
     rb = np.zeros(len(cnt), dtype=np.intp)
     rb[inv] = slide
     return Xb, mean(y), cnt, rb, mean(s)
+
+
+def _bin_noise(y: F64, slide: NDArray[np.intp]) -> float:
+    """The samples' noise (robust deviation of consecutive differences over sqrt 2, median
+    over slides), in the units of ``y``."""
+    est = []
+    for k in np.unique(slide):
+        d = np.diff(y[slide == k])
+        if len(d) >= 4:
+            est.append(1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0))
+    return float(np.median(est)) if est else 0.0
 
 
 def fit_drift(
@@ -321,17 +389,29 @@ def fit_drift(
         theta = theta_h = fitted[chosen]
         sub = prob
         keep = np.ones(prob.n, dtype=bool)
+        steps: tuple[tuple[int, float], ...] = ()
+        noise = _bin_noise(v[ok] / scale, r[ok])
         for _ in range(opt.healthy_passes):
-            fmap = prob.map_mean(theta, prob.y - _baseline_at(sub, theta_h, chosen, rb, sb))
+            bb = _baseline_at(sub, theta_h, chosen, rb, sb)
+            fmap = prob.map_mean(theta, prob.y - bb, noise)
             lo_m, hi_m = np.quantile(fmap, [0.02, 0.98])
             new = fmap < lo_m + opt.healthy_level * (hi_m - lo_m)
             for k in np.unique(rb):
                 mb = rb == k
                 if new[mb].sum() < max(3, opt.healthy_min_fraction * mb.sum()):
                     new[mb] = True
-            if np.array_equal(new, keep):
+            found: tuple[tuple[int, float], ...] = ()
+            if opt.max_steps > len(steps) and noise > 0:
+                z = prob.y - fmap
+                found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
+                                    min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
+                found = tuple(st for st in found if all(st[0] != o[0] or abs(st[1] - o[1]) > 2 * cell for o in steps))
+            if np.array_equal(new, keep) and not found:
                 break
             keep = new
+            if found:
+                steps = steps + found
+                prob = prob.with_steps(steps)
             sub = prob.subset(keep)
             if opt.healthy_refit:
                 res = minimize(sub.nll, theta_h, args=(chosen,), jac=True, method="L-BFGS-B",
@@ -357,5 +437,7 @@ def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp]
             kd, _ = _m32(np.abs(s[m][:, None] - prob.s[mb][None, :]), p[6])
             b = b + p[5] ** 2 * (kd @ alpha[mb])
         out[m] = b
+    if prob.steps:
+        out = out + _step_basis(prob.steps, slide, s) @ (prob.H.T @ alpha)
     return out
     return DriftFit(chosen, scores, hyper, baseline, prob.n)
