@@ -164,8 +164,9 @@ def _find_steps(z: F64, var: F64, slide: NDArray[np.intp], s: F64, *, min_gain: 
                 min_bins: int) -> tuple[tuple[int, float], ...]:
     """The best single step of each slide in the residuals ``z`` (n,) with variances
     ``var`` (n,), over a straight line along the slide (so a ramp is not taken for a
-    step): kept where it explains more than ``min_gain`` (chi-square units) and its
-    height is at least ``min_step``; each side keeps ``min_bins`` bins."""
+    step): kept where it explains more than ``min_gain`` times what the line and the step
+    leave per degree of freedom (chi-square units, at least 1) and its height is at least
+    ``min_step``; each side keeps ``min_bins`` bins."""
     out = []
     for k in np.unique(slide):
         idx = np.flatnonzero(slide == k)
@@ -192,7 +193,10 @@ def _find_steps(z: F64, var: F64, slide: NDArray[np.intp], s: F64, *, min_gain: 
             if g > best[0]:
                 best = (g, c, j)
         g, c, j = best
-        if j > 0 and g > min_gain and abs(c) >= min_step:
+        # the gain against what the line and the step leave unexplained (per degree of
+        # freedom, at least the noise): a curved baseline is not taken for a step
+        left = max((float(rz @ rz) - g) / (n - 3), 1.0)
+        if j > 0 and g / left > min_gain and abs(c) >= min_step:
             out.append((int(k), 0.5 * float(s[idx[j - 1]] + s[idx[j]])))
     return tuple(out)
 
@@ -405,7 +409,7 @@ def fit_drift(
                 z = prob.y - fmap
                 found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
                                     min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
-                found = tuple(st for st in found if all(st[0] != o[0] or abs(st[1] - o[1]) > 2 * cell for o in steps))
+                found = tuple(st for st in found if all(st[0] != o[0] for o in steps))  # one step per slide
             if np.array_equal(new, keep) and not found:
                 break
             keep = new
