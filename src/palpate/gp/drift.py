@@ -27,7 +27,13 @@ fitted baseline is then evaluated at every sample (``DriftFit.baseline``), and
 
 The map and the baseline are told apart by what they are: the map is continuous across
 slides, the baseline is private to a slide and slower than ``drift_lengthscale_min``
-along it. Values are normalised (median, robust range) inside the fit; every output is in
+along it. A smooth map cannot follow an inclusion's flat top and steep edge, and a
+baseline fitted on every bin takes up that misfit on the slides that cross the
+inclusion; so the chosen baseline is refitted on the bins the drift-corrected map calls
+healthy (map and baseline alternated, an EM-like loop), where the baseline is the only
+thing that differs between slides. A step inside a slide (a partial-row offset) is
+found in the residuals over a straight line and fitted as one more baseline term of
+that slide (a broad prior of one normalised unit). Values are normalised (median, robust range) inside the fit; every output is in
 the caller's units.
 """
 
@@ -70,6 +76,16 @@ class DriftOptions:
     keeps the baseline slower than an inclusion). ``max_bins``: the cell grows until the
     bins are at most this many. ``penalty``: nats per hyperparameter and unit of
     ``log n`` (0.5 is BIC).
+
+    The baseline of a chosen ``"offset"`` or ``"drift"`` model is then anchored on
+    healthy tissue: ``healthy_passes`` alternations of map and baseline, each taking as
+    healthy the bins whose denoised, drift-corrected map is below ``healthy_level`` of
+    its range (a slide with fewer than ``healthy_min_fraction`` of its bins healthy keeps
+    them all), the baseline hyperparameters refitted there (``healthy_refit``). With
+    ``steps``, a slide whose residual shows a step over a straight line (``step_min_gain``
+    times what the line and the step leave unexplained, at least ``step_min_noise``
+    times the probe's noise high, ``step_min_bins`` bins on each side) gains one step
+    term (at most one per slide).
     """
 
     models: tuple[DriftModel, ...] = DRIFT_MODELS
@@ -83,7 +99,7 @@ class DriftOptions:
     healthy_level: float = 0.3
     healthy_min_fraction: float = 0.2
     healthy_refit: bool = True
-    max_steps: int = 1000
+    steps: bool = True
     step_min_gain: float = 100.0
     step_min_noise: float = 6.0
     step_min_bins: int = 3
@@ -103,6 +119,15 @@ class DriftOptions:
             )
         if self.max_bins < 10:
             raise ConfigError(f"DriftOptions.max_bins must be >= 10; got {self.max_bins!r}")
+        if self.healthy_passes < 0:
+            raise ConfigError(f"DriftOptions.healthy_passes must be >= 0; got {self.healthy_passes!r}")
+        if not (0 < self.healthy_level < 1):
+            raise ConfigError(f"DriftOptions.healthy_level must be in (0, 1); got {self.healthy_level!r}")
+        if not (0 <= self.healthy_min_fraction <= 1):
+            raise ConfigError(f"DriftOptions.healthy_min_fraction must be in [0, 1]; got {self.healthy_min_fraction!r}")
+        if not (self.step_min_gain > 0 and self.step_min_noise >= 0 and self.step_min_bins >= 1):
+            raise ConfigError("DriftOptions.step_min_gain must be > 0, step_min_noise >= 0 and step_min_bins >= 1; got "
+                              f"{self.step_min_gain!r}, {self.step_min_noise!r}, {self.step_min_bins!r}")
         if not (self.penalty >= 0 and math.isfinite(self.penalty)):
             raise ConfigError(f"DriftOptions.penalty must be >= 0; got {self.penalty!r}")
 
@@ -115,7 +140,8 @@ class DriftFit:
     model (nats). ``hyper``: each model's hyperparameters (lengths in m, standard
     deviations in reading units). ``baseline`` (m,): the chosen model's posterior mean
     baseline at every sample, reading units, zero for ``"none"``. ``n_bins``: binned
-    observations the evidence was computed on.
+    observations the evidence was computed on. ``steps``: the steps inside slides
+    found, ``(slide, path length m)``.
     """
 
     model: DriftModel
@@ -123,6 +149,7 @@ class DriftFit:
     hyper: dict[str, dict[str, float]]
     baseline: F64 = field(repr=False)
     n_bins: int
+    steps: tuple[tuple[int, float], ...] = ()
 
     @property
     def lengthscale(self) -> float:
@@ -135,7 +162,8 @@ class DriftFit:
         return np.asarray(y, dtype=np.float64) - self.baseline
 
     def to_dict(self) -> dict[str, object]:
-        return {"model": self.model, "scores": dict(self.scores), "hyper": {k: dict(v) for k, v in self.hyper.items()}, "n_bins": self.n_bins}
+        return {"model": self.model, "scores": dict(self.scores), "hyper": {k: dict(v) for k, v in self.hyper.items()}, "n_bins": self.n_bins,
+                "steps": [[k, at] for k, at in self.steps]}
 
 
 def path_length(points: ArrayLike, slide: ArrayLike) -> F64:
@@ -389,11 +417,11 @@ def fit_drift(
         hyper[model] = {k: float(val) * (scale if k.endswith("_std") else 1.0) for k, val in zip(names, p, strict=True)}
     chosen: DriftModel = max(scores, key=lambda m: scores[m])  # type: ignore[arg-type,return-value]
     baseline = np.zeros(len(v))
+    steps: tuple[tuple[int, float], ...] = ()
     if chosen != "none":
         theta = theta_h = fitted[chosen]
         sub = prob
         keep = np.ones(prob.n, dtype=bool)
-        steps: tuple[tuple[int, float], ...] = ()
         noise = _bin_noise(v[ok] / scale, r[ok])
         for _ in range(opt.healthy_passes):
             bb = _baseline_at(sub, theta_h, chosen, rb, sb)
@@ -405,7 +433,7 @@ def fit_drift(
                 if new[mb].sum() < max(3, opt.healthy_min_fraction * mb.sum()):
                     new[mb] = True
             found: tuple[tuple[int, float], ...] = ()
-            if opt.max_steps > len(steps) and noise > 0:
+            if opt.steps and noise > 0:
                 z = prob.y - fmap
                 found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
                                     min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
@@ -422,7 +450,7 @@ def fit_drift(
                                bounds=[tuple(np.log(bounds[k])) for k in _PARAMS[chosen]], options={"maxiter": 80})
                 theta_h = np.asarray(res.x)
         baseline = _baseline_at(sub, theta_h, chosen, r, s) * scale
-    return DriftFit(chosen, scores, hyper, baseline, prob.n)
+    return DriftFit(chosen, scores, hyper, baseline, prob.n, steps)
 
 
 def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp], s: F64) -> F64:
@@ -444,4 +472,3 @@ def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp]
     if prob.steps:
         out = out + _step_basis(prob.steps, slide, s) @ (prob.H.T @ alpha)
     return out
-    return DriftFit(chosen, scores, hyper, baseline, prob.n)
