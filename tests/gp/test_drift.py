@@ -51,7 +51,26 @@ def test_turning_the_model_off_and_bad_settings() -> None:
         DriftOptions(models=("sideways",))  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="drift_lengthscale_min"):
         DriftOptions(drift_lengthscale_min=1.0)
+    with pytest.raises(ConfigError, match="healthy_level"):
+        DriftOptions(healthy_level=1.5)
+    with pytest.raises(ConfigError, match="healthy_margin"):
+        DriftOptions(healthy_margin=-1e-3)
     with pytest.raises(DataError, match="one entry per sample"):
         fit_drift(P, y[:-1], R)
     with pytest.raises(ConfigError, match="ProbeDrift.kind"):
         ProbeDrift("sideways")  # type: ignore[arg-type]
+
+
+@pytest.mark.long
+def test_row_offsets_on_the_rows_that_cross_the_inclusion_are_not_pulled_by_it() -> None:
+    """The baseline is anchored on healthy tissue (2 mm clear of the bump's edge along a
+    row): the rows over the bump get their offset nearly as exactly as the others
+    (fitted on every bin, those rows take up part of the bump's flat top)."""
+    P, y, R, off = _raster(3, ProbeDrift("row", 0.4, seed=7))
+    fit = fit_drift(P, y, R, options=DriftOptions(healthy_margin=2e-3))
+    anchored = fit.baseline - off
+    loose = fit_drift(P, y, R, options=DriftOptions(healthy_passes=0)).baseline - off
+    err = [np.ptp([b[R == r].mean() for r in range(8)]) for b in (anchored, loose)]
+    assert err[0] < 0.1  # of offsets spread over 1.6 and a bump of 1
+    assert err[0] < 0.6 * err[1]
+

@@ -80,7 +80,8 @@ class DriftOptions:
     The baseline of a chosen ``"offset"`` or ``"drift"`` model is then anchored on
     healthy tissue: ``healthy_passes`` alternations of map and baseline, each taking as
     healthy the bins whose denoised, drift-corrected map is below ``healthy_level`` of
-    its range (a slide with fewer than ``healthy_min_fraction`` of its bins healthy keeps
+    its range and further than ``healthy_margin`` m along the slide from such a bin (the
+    inclusion's skirt; a slide with fewer than ``healthy_min_fraction`` of its bins healthy keeps
     them all), the baseline hyperparameters refitted there (``healthy_refit``). With
     ``steps``, a slide whose residual shows a step over a straight line (``step_min_gain``
     times what the line and the step leave unexplained, at least ``step_min_noise``
@@ -98,6 +99,7 @@ class DriftOptions:
     healthy_passes: int = 4
     healthy_level: float = 0.3
     healthy_min_fraction: float = 0.2
+    healthy_margin: float = 0.0
     healthy_refit: bool = True
     steps: bool = True
     step_min_gain: float = 100.0
@@ -123,6 +125,8 @@ class DriftOptions:
             raise ConfigError(f"DriftOptions.healthy_passes must be >= 0; got {self.healthy_passes!r}")
         if not (0 < self.healthy_level < 1):
             raise ConfigError(f"DriftOptions.healthy_level must be in (0, 1); got {self.healthy_level!r}")
+        if not (self.healthy_margin >= 0 and math.isfinite(self.healthy_margin)):
+            raise ConfigError(f"DriftOptions.healthy_margin must be >= 0 metres; got {self.healthy_margin!r}")
         if not (0 <= self.healthy_min_fraction <= 1):
             raise ConfigError(f"DriftOptions.healthy_min_fraction must be in [0, 1]; got {self.healthy_min_fraction!r}")
         if not (self.step_min_gain > 0 and self.step_min_noise >= 0 and self.step_min_bins >= 1):
@@ -430,6 +434,10 @@ def fit_drift(
             new = fmap < lo_m + opt.healthy_level * (hi_m - lo_m)
             for k in np.unique(rb):
                 mb = rb == k
+                if opt.healthy_margin > 0 and not new[mb].all():
+                    sk = sb[mb]
+                    near = np.abs(sk[:, None] - sk[~new[mb]][None, :]).min(axis=1) <= opt.healthy_margin
+                    new[np.flatnonzero(mb)[near]] = False
                 if new[mb].sum() < max(3, opt.healthy_min_fraction * mb.sum()):
                     new[mb] = True
             found: tuple[tuple[int, float], ...] = ()
