@@ -125,7 +125,9 @@ def test_real_recordings_localise_one_tumor(name: str) -> None:
 @need_data
 @pytest.mark.long
 @pytest.mark.xfail(reason="with rows 3.3 mm apart a dropped row through the inclusion's edge moves the boundary by "
-                          "1.3 to 2.1 mm (exp1, exp4); exp2's small second region comes and goes", strict=False)
+                          "up to 1.9 mm (exp1, row 9) and 2.0 mm (exp4, row 0) with no drift model chosen; on exp2 the "
+                          "evidence switches between the drift and the offset model as rows are dropped and the region "
+                          "changes from 4.4 to 1.3-8.6 cm^2 (moves of 0.6 to 22 mm)", strict=False)
 @pytest.mark.parametrize("name", ["exp1", "exp2", "exp4"])
 def test_real_recordings_boundary_moves_less_than_1_mm_when_a_row_is_dropped(name: str) -> None:
     rec = import_recording(RECORDINGS / f"{name}.csv")

@@ -24,11 +24,10 @@ def test_small_sweep_row_offsets_are_removed_and_no_drift_keeps_the_plain_map() 
     assert e1 < 2.0 * e0 + 0.5
 
 
-@pytest.mark.long
-@pytest.mark.xfail(reason="the drift model is chosen correctly, but the mean boundary error with drift is 2.1x (row), 3.8x "
-                          "(partial), 2.9x (ramp) that without (seeds 0-9), not within 1.2x", strict=False)
-@pytest.mark.parametrize("kind", ["row", "partial", "ramp"])
-def test_ten_seeds_of_drift_stay_near_the_sweep_without_drift(kind: str) -> None:
+def _ten_seeds(kind: str) -> tuple[int, list[float], list[float]]:
+    """Over seeds 0-9: how often the model is chosen without drift, and the boundary
+    error (% of the workspace) of each sweep with and without ``kind`` of drift (0.3 of
+    the tissue's range)."""
     ph = SweptPhantom()
     ws, shape = ph.workspace(), ph.shape()
     with_drift, without = [], []
@@ -38,6 +37,25 @@ def test_ten_seeds_of_drift_stay_near_the_sweep_without_drift(kind: str) -> None
         chosen_without += base.info["drift"]["model"] != "none"
         without.append(boundary_error(base, shape, ws))
         with_drift.append(boundary_error(simulated_sweep(ph, ProbeDrift(kind, 0.3, seed=seed), seed=seed), shape, ws))
+    return chosen_without, with_drift, without
+
+
+def _check(kind: str) -> None:
+    chosen_without, with_drift, without = _ten_seeds(kind)
     assert chosen_without <= 1, f"the drift model was chosen on {chosen_without} of 10 sweeps without drift"
     ratio = float(np.mean(with_drift) / np.mean(without))
     assert ratio <= 1.2, f"{kind}: mean boundary error {np.mean(with_drift):.3f} % with drift, {np.mean(without):.3f} % without ({ratio:.2f}x)"
+
+
+@pytest.mark.long
+def test_ten_seeds_of_whole_row_offsets_stay_near_the_sweep_without_drift() -> None:
+    _check("row")
+
+
+@pytest.mark.long
+@pytest.mark.xfail(reason="the model is chosen on none of the 10 sweeps without drift, but the mean boundary error with "
+                          "drift is 1.99x (partial) and 1.24x (ramp) that without (seeds 0-9), not within 1.2x; whole-row "
+                          "offsets are at 1.00x", strict=False)
+@pytest.mark.parametrize("kind", ["partial", "ramp"])
+def test_ten_seeds_of_partial_offsets_and_ramps_stay_near_the_sweep_without_drift(kind: str) -> None:
+    _check(kind)
