@@ -61,7 +61,8 @@ _S3 = math.sqrt(3.0)
 _PARAMS: dict[str, tuple[str, ...]] = {
     "none": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std"),
     "offset": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std"),
-    "drift": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std", "drift_std", "drift_lengthscale"),
+    "drift": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std", "drift_std", "drift_lengthscale",
+              "slope_std"),
 }
 
 
@@ -261,6 +262,7 @@ class _Problem:
         # the steps: a fixed, broad prior (unit variance in normalised readings)
         self.KH = self.H @ self.H.T
         self.Ds = np.abs(s[:, None] - s[None, :])
+        self.Ls = self.same * np.outer(s, s)
 
     def nll(self, theta: F64, model: str) -> tuple[float, F64]:
         """Negative log evidence and its gradient in the log parameters."""
@@ -281,8 +283,9 @@ class _Problem:
             sd, ld = p[5], p[6]
             kd, dkd = _m32(self.Ds, ld)
             kd = kd * self.same
-            K = K + sd * sd * kd
-            grads += [2 * sd * sd * kd, sd * sd * dkd * self.same]
+            sl = p[7]
+            K = K + sd * sd * kd + sl * sl * self.Ls
+            grads += [2 * sd * sd * kd, sd * sd * dkd * self.same, 2 * sl * sl * self.Ls]
         K[np.diag_indices_from(K)] += 1e-8
         try:
             c = cho_factor(K, lower=True, check_finite=False)
@@ -319,7 +322,7 @@ class _Problem:
         if model in ("offset", "drift"):
             K = K + p[4] ** 2 * self.same
         if model == "drift":
-            K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same
+            K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same + p[7] ** 2 * self.Ls
         K[np.diag_indices_from(K)] += 1e-8
         return np.asarray(cho_solve(cho_factor(K, lower=True, check_finite=False), self.y, check_finite=False))
 
@@ -393,10 +396,12 @@ def fit_drift(
         "offset_std": (1e-4, 10.0),
         "drift_std": (1e-4, 10.0),
         "drift_lengthscale": (opt.drift_lengthscale_min, ld_hi),
+        "slope_std": (1e-3, 1e3),
     }
     init = {"signal_std": 0.3, "lengthscale_u": min(max(3e-3, lf_lo), lf_hi),
             "lengthscale_v": min(max(3e-3, lf_lo), lf_hi), "noise_std": 0.05, "offset_std": 0.1,
-            "drift_std": 0.1, "drift_lengthscale": min(max(0.5 * span, opt.drift_lengthscale_min), ld_hi)}
+            "drift_std": 0.1, "drift_lengthscale": min(max(0.5 * span, opt.drift_lengthscale_min), ld_hi),
+            "slope_std": 1.0}
     fitted: dict[str, F64] = {}
     scores: dict[str, float] = {}
     hyper: dict[str, dict[str, float]] = {}
@@ -475,7 +480,7 @@ def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp]
         b = np.full(int(m.sum()), p[4] ** 2 * float(alpha[mb].sum()))
         if model == "drift":
             kd, _ = _m32(np.abs(s[m][:, None] - prob.s[mb][None, :]), p[6])
-            b = b + p[5] ** 2 * (kd @ alpha[mb])
+            b = b + p[5] ** 2 * (kd @ alpha[mb]) + p[7] ** 2 * s[m] * float(prob.s[mb] @ alpha[mb])
         out[m] = b
     if prob.steps:
         out = out + _step_basis(prob.steps, slide, s) @ (prob.H.T @ alpha)
