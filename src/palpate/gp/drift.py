@@ -61,8 +61,7 @@ _S3 = math.sqrt(3.0)
 _PARAMS: dict[str, tuple[str, ...]] = {
     "none": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std"),
     "offset": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std"),
-    "drift": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std", "drift_std", "drift_lengthscale",
-              "slope_std"),
+    "drift": ("signal_std", "lengthscale_u", "lengthscale_v", "noise_std", "offset_std", "drift_std", "drift_lengthscale"),
 }
 
 
@@ -283,9 +282,11 @@ class _Problem:
             sd, ld = p[5], p[6]
             kd, dkd = _m32(self.Ds, ld)
             kd = kd * self.same
-            sl = p[7]
-            K = K + sd * sd * kd + sl * sl * self.Ls
-            grads += [2 * sd * sd * kd, sd * sd * dkd * self.same, 2 * sl * sl * self.Ls]
+            K = K + sd * sd * kd
+            grads += [2 * sd * sd * kd, sd * sd * dkd * self.same]
+            if len(p) > 7:  # the anchored refit: a straight line along each slide
+                K = K + p[7] ** 2 * self.Ls
+                grads.append(2 * p[7] ** 2 * self.Ls)
         K[np.diag_indices_from(K)] += 1e-8
         try:
             c = cho_factor(K, lower=True, check_finite=False)
@@ -322,7 +323,7 @@ class _Problem:
         if model in ("offset", "drift"):
             K = K + p[4] ** 2 * self.same
         if model == "drift":
-            K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same + p[7] ** 2 * self.Ls
+            K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same + (p[7] ** 2 * self.Ls if len(p) > 7 else 0.0)
         K[np.diag_indices_from(K)] += 1e-8
         return np.asarray(cho_solve(cho_factor(K, lower=True, check_finite=False), self.y, check_finite=False))
 
@@ -429,6 +430,10 @@ def fit_drift(
     steps: tuple[tuple[int, float], ...] = ()
     if chosen != "none":
         theta = theta_h = fitted[chosen]
+        names_h = _PARAMS[chosen]
+        if chosen == "drift":  # the anchored baseline may also run straight along a slide
+            names_h = (*names_h, "slope_std")
+            theta_h = np.concatenate([theta_h, [math.log(init["slope_std"])]])
         sub = prob
         keep = np.ones(prob.n, dtype=bool)
         noise = _bin_noise(v[ok] / scale, r[ok])
@@ -460,7 +465,7 @@ def fit_drift(
             sub = prob.subset(keep)
             if opt.healthy_refit:
                 res = minimize(sub.nll, theta_h, args=(chosen,), jac=True, method="L-BFGS-B",
-                               bounds=[tuple(np.log(bounds[k])) for k in _PARAMS[chosen]], options={"maxiter": 80})
+                               bounds=[tuple(np.log(bounds[k])) for k in names_h], options={"maxiter": 80})
                 theta_h = np.asarray(res.x)
         baseline = _baseline_at(sub, theta_h, chosen, r, s) * scale
     return DriftFit(chosen, scores, hyper, baseline, prob.n, steps)
@@ -480,7 +485,7 @@ def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp]
         b = np.full(int(m.sum()), p[4] ** 2 * float(alpha[mb].sum()))
         if model == "drift":
             kd, _ = _m32(np.abs(s[m][:, None] - prob.s[mb][None, :]), p[6])
-            b = b + p[5] ** 2 * (kd @ alpha[mb]) + p[7] ** 2 * s[m] * float(prob.s[mb] @ alpha[mb])
+            b = b + p[5] ** 2 * (kd @ alpha[mb]) + (p[7] ** 2 * s[m] * float(prob.s[mb] @ alpha[mb]) if len(p) > 7 else 0.0)
         out[m] = b
     if prob.steps:
         out = out + _step_basis(prob.steps, slide, s) @ (prob.H.T @ alpha)
