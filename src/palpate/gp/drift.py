@@ -86,7 +86,9 @@ class DriftOptions:
     ``steps``, a slide whose residual shows a step over a straight line (``step_min_gain``
     times what the line and the step leave unexplained, at least ``step_min_noise``
     times the probe's noise high, ``step_min_bins`` bins on each side) gains one step
-    term (at most one per slide).
+    term (at most one per slide). With ``slope``, the refitted ``"drift"`` baseline also
+    carries a straight line per slide (its own variance), which a ramp is interpolated
+    by across the inclusion.
     """
 
     models: tuple[DriftModel, ...] = DRIFT_MODELS
@@ -102,6 +104,7 @@ class DriftOptions:
     healthy_margin: float = 0.0
     healthy_refit: bool = True
     steps: bool = True
+    slope: bool = False
     step_min_gain: float = 100.0
     step_min_noise: float = 6.0
     step_min_bins: int = 3
@@ -431,7 +434,7 @@ def fit_drift(
     if chosen != "none":
         theta = theta_h = fitted[chosen]
         names_h = _PARAMS[chosen]
-        if chosen == "drift":  # the anchored baseline may also run straight along a slide
+        if chosen == "drift" and opt.slope:  # the anchored baseline may also run straight along a slide
             names_h = (*names_h, "slope_std")
             theta_h = np.concatenate([theta_h, [math.log(init["slope_std"])]])
         sub = prob
