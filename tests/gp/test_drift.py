@@ -74,3 +74,15 @@ def test_row_offsets_on_the_rows_that_cross_the_inclusion_are_not_pulled_by_it()
     assert err[0] < 0.1  # of offsets spread over 1.6 and a bump of 1
     assert err[0] < 0.6 * err[1]
 
+
+
+@pytest.mark.long
+def test_a_straight_line_per_row_follows_ramps_across_the_inclusion() -> None:
+    P, y, R, off = _raster(2, ProbeDrift("ramp", 0.4, seed=2))
+    rms = []
+    for slope in (False, True):
+        fit = fit_drift(P, y, R, options=DriftOptions(slope=slope))
+        assert fit.model == "drift"
+        res = fit.baseline - off
+        rms.append(float(np.sqrt(np.mean((res - res.mean()) ** 2))))
+    assert rms[1] < 0.85 * rms[0]
