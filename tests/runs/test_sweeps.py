@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from palpate.gp.drift import DriftOptions
 from palpate.probe.drift import ProbeDrift
 from palpate.runs.sweeps import SweptPhantom, boundary_error, simulated_sweep
 
@@ -24,7 +25,7 @@ def test_small_sweep_row_offsets_are_removed_and_no_drift_keeps_the_plain_map() 
     assert e1 < 2.0 * e0 + 0.5
 
 
-def _ten_seeds(kind: str) -> tuple[int, list[float], list[float]]:
+def _ten_seeds(kind: str, options: DriftOptions | None = None) -> tuple[int, list[float], list[float]]:
     """Over seeds 0-9: how often the model is chosen without drift, and the boundary
     error (% of the workspace) of each sweep with and without ``kind`` of drift (0.3 of
     the tissue's range)."""
@@ -33,15 +34,16 @@ def _ten_seeds(kind: str) -> tuple[int, list[float], list[float]]:
     with_drift, without = [], []
     chosen_without = 0
     for seed in range(10):
-        base = simulated_sweep(ph, ProbeDrift(), seed=seed)
+        base = simulated_sweep(ph, ProbeDrift(), seed=seed, options=options)
         chosen_without += base.info["drift"]["model"] != "none"
         without.append(boundary_error(base, shape, ws))
-        with_drift.append(boundary_error(simulated_sweep(ph, ProbeDrift(kind, 0.3, seed=seed), seed=seed), shape, ws))
+        drifted = simulated_sweep(ph, ProbeDrift(kind, 0.3, seed=seed), seed=seed, options=options)
+        with_drift.append(boundary_error(drifted, shape, ws))
     return chosen_without, with_drift, without
 
 
-def _check(kind: str) -> None:
-    chosen_without, with_drift, without = _ten_seeds(kind)
+def _check(kind: str, options: DriftOptions | None = None) -> None:
+    chosen_without, with_drift, without = _ten_seeds(kind, options)
     assert chosen_without <= 1, f"the drift model was chosen on {chosen_without} of 10 sweeps without drift"
     ratio = float(np.mean(with_drift) / np.mean(without))
     assert ratio <= 1.2, f"{kind}: mean boundary error {np.mean(with_drift):.3f} % with drift, {np.mean(without):.3f} % without ({ratio:.2f}x)"
@@ -53,9 +55,14 @@ def test_ten_seeds_of_whole_row_offsets_stay_near_the_sweep_without_drift() -> N
 
 
 @pytest.mark.long
+def test_ten_seeds_of_ramps_stay_near_the_sweep_without_drift_with_a_line_per_row() -> None:
+    _check("ramp", DriftOptions(slope=True))
+
+
+@pytest.mark.long
 @pytest.mark.xfail(reason="the model is chosen on none of the 10 sweeps without drift, but the mean boundary error with "
-                          "drift is 1.99x (partial) and 1.24x (ramp) that without (seeds 0-9), not within 1.2x; whole-row "
-                          "offsets are at 1.00x", strict=False)
+                          "drift is 1.99x (partial) and 1.24x (ramp; 0.91x with DriftOptions(slope=True)) that without "
+                          "(seeds 0-9), not within 1.2x; whole-row offsets are at 1.00x", strict=False)
 @pytest.mark.parametrize("kind", ["partial", "ramp"])
 def test_ten_seeds_of_partial_offsets_and_ramps_stay_near_the_sweep_without_drift(kind: str) -> None:
     _check(kind)
