@@ -27,7 +27,13 @@ fitted baseline is then evaluated at every sample (``DriftFit.baseline``), and
 
 The map and the baseline are told apart by what they are: the map is continuous across
 slides, the baseline is private to a slide and slower than ``drift_lengthscale_min``
-along it. Values are normalised (median, robust range) inside the fit; every output is in
+along it. A smooth map cannot follow an inclusion's flat top and steep edge, and a
+baseline fitted on every bin takes up that misfit on the slides that cross the
+inclusion; so the chosen baseline is refitted on the bins the drift-corrected map calls
+healthy (map and baseline alternated, an EM-like loop), where the baseline is the only
+thing that differs between slides. A step inside a slide (a partial-row offset) is
+found in the residuals over a straight line and fitted as one more baseline term of
+that slide (a broad prior of one normalised unit). Values are normalised (median, robust range) inside the fit; every output is in
 the caller's units.
 """
 
@@ -70,6 +76,19 @@ class DriftOptions:
     keeps the baseline slower than an inclusion). ``max_bins``: the cell grows until the
     bins are at most this many. ``penalty``: nats per hyperparameter and unit of
     ``log n`` (0.5 is BIC).
+
+    The baseline of a chosen ``"offset"`` or ``"drift"`` model is then anchored on
+    healthy tissue: ``healthy_passes`` alternations of map and baseline, each taking as
+    healthy the bins whose denoised, drift-corrected map is below ``healthy_level`` of
+    its range and further than ``healthy_margin`` m along the slide from such a bin (the
+    inclusion's skirt; a slide with fewer than ``healthy_min_fraction`` of its bins healthy keeps
+    them all), the baseline hyperparameters refitted there (``healthy_refit``). With
+    ``steps``, a slide whose residual shows a step over a straight line (``step_min_gain``
+    times what the line and the step leave unexplained, at least ``step_min_noise``
+    times the probe's noise high, ``step_min_bins`` bins on each side) gains one step
+    term (at most one per slide). With ``slope``, the refitted ``"drift"`` baseline also
+    carries a straight line per slide (its own variance), which a ramp is interpolated
+    by across the inclusion.
     """
 
     models: tuple[DriftModel, ...] = DRIFT_MODELS
@@ -79,6 +98,16 @@ class DriftOptions:
     drift_lengthscale_max: float = 0.5
     max_bins: int = 400
     penalty: float = 0.5
+    healthy_passes: int = 4
+    healthy_level: float = 0.3
+    healthy_min_fraction: float = 0.2
+    healthy_margin: float = 0.0
+    healthy_refit: bool = True
+    steps: bool = True
+    slope: bool = False
+    step_min_gain: float = 100.0
+    step_min_noise: float = 6.0
+    step_min_bins: int = 3
 
     def __post_init__(self) -> None:
         if not self.models or any(m not in DRIFT_MODELS for m in self.models):
@@ -95,6 +124,17 @@ class DriftOptions:
             )
         if self.max_bins < 10:
             raise ConfigError(f"DriftOptions.max_bins must be >= 10; got {self.max_bins!r}")
+        if self.healthy_passes < 0:
+            raise ConfigError(f"DriftOptions.healthy_passes must be >= 0; got {self.healthy_passes!r}")
+        if not (0 < self.healthy_level < 1):
+            raise ConfigError(f"DriftOptions.healthy_level must be in (0, 1); got {self.healthy_level!r}")
+        if not (self.healthy_margin >= 0 and math.isfinite(self.healthy_margin)):
+            raise ConfigError(f"DriftOptions.healthy_margin must be >= 0 metres; got {self.healthy_margin!r}")
+        if not (0 <= self.healthy_min_fraction <= 1):
+            raise ConfigError(f"DriftOptions.healthy_min_fraction must be in [0, 1]; got {self.healthy_min_fraction!r}")
+        if not (self.step_min_gain > 0 and self.step_min_noise >= 0 and self.step_min_bins >= 1):
+            raise ConfigError("DriftOptions.step_min_gain must be > 0, step_min_noise >= 0 and step_min_bins >= 1; got "
+                              f"{self.step_min_gain!r}, {self.step_min_noise!r}, {self.step_min_bins!r}")
         if not (self.penalty >= 0 and math.isfinite(self.penalty)):
             raise ConfigError(f"DriftOptions.penalty must be >= 0; got {self.penalty!r}")
 
@@ -107,7 +147,8 @@ class DriftFit:
     model (nats). ``hyper``: each model's hyperparameters (lengths in m, standard
     deviations in reading units). ``baseline`` (m,): the chosen model's posterior mean
     baseline at every sample, reading units, zero for ``"none"``. ``n_bins``: binned
-    observations the evidence was computed on.
+    observations the evidence was computed on. ``steps``: the steps inside slides
+    found, ``(slide, path length m)``.
     """
 
     model: DriftModel
@@ -115,6 +156,7 @@ class DriftFit:
     hyper: dict[str, dict[str, float]]
     baseline: F64 = field(repr=False)
     n_bins: int
+    steps: tuple[tuple[int, float], ...] = ()
 
     @property
     def lengthscale(self) -> float:
@@ -127,7 +169,8 @@ class DriftFit:
         return np.asarray(y, dtype=np.float64) - self.baseline
 
     def to_dict(self) -> dict[str, object]:
-        return {"model": self.model, "scores": dict(self.scores), "hyper": {k: dict(v) for k, v in self.hyper.items()}, "n_bins": self.n_bins}
+        return {"model": self.model, "scores": dict(self.scores), "hyper": {k: dict(v) for k, v in self.hyper.items()}, "n_bins": self.n_bins,
+                "steps": [[k, at] for k, at in self.steps]}
 
 
 def path_length(points: ArrayLike, slide: ArrayLike) -> F64:
@@ -142,6 +185,55 @@ def path_length(points: ArrayLike, slide: ArrayLike) -> F64:
         m = r == k
         out[m] = np.cumsum(step[m])
     return out
+
+
+def _step_basis(steps: tuple[tuple[int, float], ...], slide: NDArray[np.intp], s: F64) -> F64:
+    """Indicators (m, J) of the samples past each step ``(slide, path length m)``."""
+    H = np.zeros((len(s), len(steps)))
+    for j, (k, at) in enumerate(steps):
+        H[:, j] = (slide == k) & (s > at)
+    return H
+
+
+def _find_steps(z: F64, var: F64, slide: NDArray[np.intp], s: F64, *, min_gain: float, min_step: float,
+                min_bins: int) -> tuple[tuple[int, float], ...]:
+    """The best single step of each slide in the residuals ``z`` (n,) with variances
+    ``var`` (n,), over a straight line along the slide (so a ramp is not taken for a
+    step): kept where it explains more than ``min_gain`` times what the line and the step
+    leave per degree of freedom (chi-square units, at least 1) and its height is at least
+    ``min_step``; each side keeps ``min_bins`` bins."""
+    out = []
+    for k in np.unique(slide):
+        idx = np.flatnonzero(slide == k)
+        idx = idx[np.argsort(s[idx])]
+        n = len(idx)
+        if n < 2 * min_bins + 2:
+            continue
+        sw = 1.0 / np.sqrt(var[idx])
+        A = np.column_stack([np.ones(n), s[idx] - s[idx].mean()]) * sw[:, None]
+        Q, _ = np.linalg.qr(A)
+        rz = z[idx] * sw
+        rz = rz - Q @ (Q.T @ rz)
+        best = (0.0, 0.0, -1)
+        for j in range(min_bins, n - min_bins + 1):
+            h = np.zeros(n)
+            h[j:] = 1.0
+            rh = h * sw
+            rh = rh - Q @ (Q.T @ rh)
+            hh = float(rh @ rh)
+            if hh <= 0:
+                continue
+            c = float(rh @ rz) / hh
+            g = c * c * hh
+            if g > best[0]:
+                best = (g, c, j)
+        g, c, j = best
+        # the gain against what the line and the step leave unexplained (per degree of
+        # freedom, at least the noise): a curved baseline is not taken for a step
+        left = max((float(rz @ rz) - g) / (n - 3), 1.0)
+        if j > 0 and g / left > min_gain and abs(c) >= min_step:
+            out.append((int(k), 0.5 * float(s[idx[j - 1]] + s[idx[j]])))
+    return tuple(out)
 
 
 def _m32(d: F64, ell: float) -> tuple[F64, F64]:
@@ -161,13 +253,18 @@ def _pairwise(A: F64) -> F64:
 class _Problem:
     """The binned observations and their fixed distance matrices."""
 
-    def __init__(self, X: F64, y: F64, w: F64, slide: NDArray[np.intp], s: F64) -> None:
-        self.X, self.y, self.w, self.slide, self.s = X, y, w, slide, s
+    def __init__(self, X: F64, y: F64, w: F64, slide: NDArray[np.intp], s: F64,
+                 steps: tuple[tuple[int, float], ...] = ()) -> None:
+        self.X, self.y, self.w, self.slide, self.s, self.steps = X, y, w, slide, s, steps
         self.n = len(y)
         self.Du2 = (X[:, 0][:, None] - X[:, 0][None, :]) ** 2
         self.Dv2 = (X[:, 1][:, None] - X[:, 1][None, :]) ** 2
+        self.H = _step_basis(steps, slide, s)
         self.same = (slide[:, None] == slide[None, :]).astype(np.float64)
+        # the steps: a fixed, broad prior (unit variance in normalised readings)
+        self.KH = self.H @ self.H.T
         self.Ds = np.abs(s[:, None] - s[None, :])
+        self.Ls = self.same * np.outer(s, s)
 
     def nll(self, theta: F64, model: str) -> tuple[float, F64]:
         """Negative log evidence and its gradient in the log parameters."""
@@ -179,7 +276,7 @@ class _Problem:
         kf = (1.0 + a) * e
         K = 1.0 + sf * sf * kf
         grads = [2 * sf * sf * kf, sf * sf * 3 * e * qu, sf * sf * 3 * e * qv, np.diag(2 * sn * sn / self.w)]
-        K = K + np.diag(sn * sn / self.w)
+        K = K + np.diag(sn * sn / self.w) + self.KH
         if model in ("offset", "drift"):
             so = p[4]
             K = K + so * so * self.same
@@ -190,6 +287,9 @@ class _Problem:
             kd = kd * self.same
             K = K + sd * sd * kd
             grads += [2 * sd * sd * kd, sd * sd * dkd * self.same]
+            if len(p) > 7:  # the anchored refit: a straight line along each slide
+                K = K + p[7] ** 2 * self.Ls
+                grads.append(2 * p[7] ** 2 * self.Ls)
         K[np.diag_indices_from(K)] += 1e-8
         try:
             c = cho_factor(K, lower=True, check_finite=False)
@@ -201,14 +301,32 @@ class _Problem:
         g = np.array([-0.5 * float(np.sum(W * G)) for G in grads])
         return nll, g
 
+    def subset(self, keep: NDArray[np.bool_]) -> _Problem:
+        """The problem on the bins ``keep`` only."""
+        return _Problem(self.X[keep], self.y[keep], self.w[keep], self.slide[keep], self.s[keep], self.steps)
+
+    def with_steps(self, steps: tuple[tuple[int, float], ...]) -> _Problem:
+        return _Problem(self.X, self.y, self.w, self.slide, self.s, steps)
+
+    def map_mean(self, theta: F64, y: F64, noise: float = 0.0) -> F64:
+        """Posterior mean (n,) of ``c + f`` at the bins given bin values ``y`` with the
+        map part of ``theta`` only (no baseline terms) and a noise of at least ``noise``: a
+        smooth, denoised map."""
+        p = np.exp(theta)
+        a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
+        Kf = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a)
+        K = Kf + np.diag(max(p[3], noise) ** 2 / self.w)
+        K[np.diag_indices_from(K)] += 1e-8
+        return np.asarray(Kf @ cho_solve(cho_factor(K, lower=True, check_finite=False), y, check_finite=False))
+
     def posterior_alpha(self, theta: F64, model: str) -> F64:
         p = np.exp(theta)
         a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
-        K = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a) + np.diag(p[3] ** 2 / self.w)
+        K = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a) + np.diag(p[3] ** 2 / self.w) + self.KH
         if model in ("offset", "drift"):
             K = K + p[4] ** 2 * self.same
         if model == "drift":
-            K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same
+            K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same + (p[7] ** 2 * self.Ls if len(p) > 7 else 0.0)
         K[np.diag_indices_from(K)] += 1e-8
         return np.asarray(cho_solve(cho_factor(K, lower=True, check_finite=False), self.y, check_finite=False))
 
@@ -223,6 +341,17 @@ def _bin(X: F64, y: F64, slide: NDArray[np.intp], s: F64, cell: float) -> tuple[
     rb = np.zeros(len(cnt), dtype=np.intp)
     rb[inv] = slide
     return Xb, mean(y), cnt, rb, mean(s)
+
+
+def _bin_noise(y: F64, slide: NDArray[np.intp]) -> float:
+    """The samples' noise (robust deviation of consecutive differences over sqrt 2, median
+    over slides), in the units of ``y``."""
+    est = []
+    for k in np.unique(slide):
+        d = np.diff(y[slide == k])
+        if len(d) >= 4:
+            est.append(1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0))
+    return float(np.median(est)) if est else 0.0
 
 
 def fit_drift(
@@ -271,10 +400,12 @@ def fit_drift(
         "offset_std": (1e-4, 10.0),
         "drift_std": (1e-4, 10.0),
         "drift_lengthscale": (opt.drift_lengthscale_min, ld_hi),
+        "slope_std": (1e-3, 1e3),
     }
     init = {"signal_std": 0.3, "lengthscale_u": min(max(3e-3, lf_lo), lf_hi),
             "lengthscale_v": min(max(3e-3, lf_lo), lf_hi), "noise_std": 0.05, "offset_std": 0.1,
-            "drift_std": 0.1, "drift_lengthscale": min(max(0.5 * span, opt.drift_lengthscale_min), ld_hi)}
+            "drift_std": 0.1, "drift_lengthscale": min(max(0.5 * span, opt.drift_lengthscale_min), ld_hi),
+            "slope_std": 1.0}
     fitted: dict[str, F64] = {}
     scores: dict[str, float] = {}
     hyper: dict[str, dict[str, float]] = {}
@@ -299,18 +430,66 @@ def fit_drift(
         hyper[model] = {k: float(val) * (scale if k.endswith("_std") else 1.0) for k, val in zip(names, p, strict=True)}
     chosen: DriftModel = max(scores, key=lambda m: scores[m])  # type: ignore[arg-type,return-value]
     baseline = np.zeros(len(v))
+    steps: tuple[tuple[int, float], ...] = ()
     if chosen != "none":
-        theta = fitted[chosen]
-        p = np.exp(theta)
-        alpha = prob.posterior_alpha(theta, chosen)
-        for k in np.unique(r):
-            m = r == k
-            mb = rb == k
-            if not mb.any():
-                continue
-            b = np.full(int(m.sum()), p[4] ** 2 * float(alpha[mb].sum()))
-            if chosen == "drift":
-                kd, _ = _m32(np.abs(s[m][:, None] - sb[mb][None, :]), p[6])
-                b = b + p[5] ** 2 * (kd @ alpha[mb])
-            baseline[m] = b * scale
-    return DriftFit(chosen, scores, hyper, baseline, prob.n)
+        theta = theta_h = fitted[chosen]
+        names_h = _PARAMS[chosen]
+        if chosen == "drift" and opt.slope:  # the anchored baseline may also run straight along a slide
+            names_h = (*names_h, "slope_std")
+            theta_h = np.concatenate([theta_h, [math.log(init["slope_std"])]])
+        sub = prob
+        keep = np.ones(prob.n, dtype=bool)
+        noise = _bin_noise(v[ok] / scale, r[ok])
+        for _ in range(opt.healthy_passes):
+            bb = _baseline_at(sub, theta_h, chosen, rb, sb)
+            fmap = prob.map_mean(theta, prob.y - bb, noise)
+            lo_m, hi_m = np.quantile(fmap, [0.02, 0.98])
+            new = fmap < lo_m + opt.healthy_level * (hi_m - lo_m)
+            for k in np.unique(rb):
+                mb = rb == k
+                if opt.healthy_margin > 0 and not new[mb].all():
+                    sk = sb[mb]
+                    near = np.abs(sk[:, None] - sk[~new[mb]][None, :]).min(axis=1) <= opt.healthy_margin
+                    new[np.flatnonzero(mb)[near]] = False
+                if new[mb].sum() < max(3, opt.healthy_min_fraction * mb.sum()):
+                    new[mb] = True
+            found: tuple[tuple[int, float], ...] = ()
+            if opt.steps and noise > 0:
+                z = prob.y - fmap
+                found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
+                                    min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
+                found = tuple(st for st in found if all(st[0] != o[0] for o in steps))  # one step per slide
+            if np.array_equal(new, keep) and not found:
+                break
+            keep = new
+            if found:
+                steps = steps + found
+                prob = prob.with_steps(steps)
+            sub = prob.subset(keep)
+            if opt.healthy_refit:
+                res = minimize(sub.nll, theta_h, args=(chosen,), jac=True, method="L-BFGS-B",
+                               bounds=[tuple(np.log(bounds[k])) for k in names_h], options={"maxiter": 80})
+                theta_h = np.asarray(res.x)
+        baseline = _baseline_at(sub, theta_h, chosen, r, s) * scale
+    return DriftFit(chosen, scores, hyper, baseline, prob.n, steps)
+
+
+def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp], s: F64) -> F64:
+    """Posterior mean baseline (m,) of ``model`` at samples on ``slide`` (m,) at path
+    length ``s`` (m,), given the bins of ``prob`` (normalised units)."""
+    p = np.exp(theta)
+    alpha = prob.posterior_alpha(theta, model)
+    out = np.zeros(len(slide))
+    for k in np.unique(slide):
+        m = slide == k
+        mb = prob.slide == k
+        if not mb.any():
+            continue
+        b = np.full(int(m.sum()), p[4] ** 2 * float(alpha[mb].sum()))
+        if model == "drift":
+            kd, _ = _m32(np.abs(s[m][:, None] - prob.s[mb][None, :]), p[6])
+            b = b + p[5] ** 2 * (kd @ alpha[mb]) + (p[7] ** 2 * s[m] * float(prob.s[mb] @ alpha[mb]) if len(p) > 7 else 0.0)
+        out[m] = b
+    if prob.steps:
+        out = out + _step_basis(prob.steps, slide, s) @ (prob.H.T @ alpha)
+    return out
