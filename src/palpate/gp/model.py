@@ -97,6 +97,17 @@ class GPHyperparameters:
         return replace(self, **changes)  # type: ignore[arg-type]
 
 
+def _pivot(d2: float, point: F64) -> float:
+    """The new diagonal entry ``sqrt(d2)`` of a Cholesky factor extended by ``point``;
+    ``NumericalFailure`` when ``d2`` is not safely positive (the point duplicates the data)."""
+    if not d2 > 1e-14:
+        raise NumericalFailure(
+            f"Cholesky update failed at point {point.tolist()} (pivot {d2:.3e}); "
+            "the point duplicates the data more closely than the noise allows: try a larger noise_std or jitter"
+        )
+    return math.sqrt(d2)
+
+
 def _basis(points: F64, kind: MeanBasis, origin: F64, span: F64) -> F64:
     """Mean basis H (m, p) at points (m, 2): p = 0, 1 or 3."""
     m = len(points)
@@ -238,13 +249,7 @@ class Fantasy:
             block = None
         lrow[:n] = base[:, j]
         lrow[n:] = self._V[:m, j]
-        d2 = 1.0 + gp.jitter_used - float(lrow @ lrow)
-        if not d2 > 1e-14:
-            raise NumericalFailure(
-                f"Cholesky update failed at point {p.tolist()} (pivot {d2:.3e}); "
-                "the point duplicates the data more closely than the noise allows: try a larger noise_std or jitter"
-            )
-        d = math.sqrt(d2)
+        d = _pivot(1.0 + gp.jitter_used - float(lrow @ lrow), p)
         if self.subset is None:
             kg = gp._grid_kernel(p[None, :])[0]
             if n:
@@ -478,13 +483,7 @@ class GaussianProcess:
             lrow[:n] = solve_triangular(self._L[:n, :n], k[:n], lower=True, check_finite=False)
         for j, r in enumerate(pending):
             lrow[n + j] = (k[n + j] - r.lrow[: n + j] @ lrow[: n + j]) / r.d
-        d2 = 1.0 + self.jitter_used - float(lrow @ lrow)
-        if not d2 > 1e-14:
-            raise NumericalFailure(
-                f"Cholesky update failed at point {x.tolist()} (pivot {d2:.3e}); "
-                "the point duplicates the data more closely than the noise allows: try a larger noise_std or jitter"
-            )
-        d = math.sqrt(d2)
+        d = _pivot(1.0 + self.jitter_used - float(lrow @ lrow), x)
         v = None
         if with_grid and self.grid is not None:
             if grid_pts is None:
