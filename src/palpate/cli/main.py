@@ -178,7 +178,7 @@ SUMMARIES: dict[str, str] = {
     "demo": "One simulated session on the thesis's horseshoe (1 % noise), the adaptive method by default.",
     "simulate": "One simulated palpation session of a named or drawn tumor, reported after every batch.",
     "table31": "Reproduce the thesis's Table 3.1 (48 cells) beside its published numbers.",
-    "table32": "Thesis Table 3.2 (physical protocol) on the simulated dVRK: the raster, ILS-UCB with the thesis's batch rule, and travel-aware batches with lag correction.",
+    "table32": "Thesis Table 3.2 (physical protocol) on the simulated dVRK: the raster, ILS-UCB with the thesis's batch rule, and travel-aware batches with lag correction (at the thesis's level and at the data-driven plateau level).",
     "convergence": "Reproduce Figure 3.3: error against iteration for the three algorithms.",
     "compare": "Run several methods on the same seeds and print paired per-seed differences.",
     "sweep": "Run the trials of CONFIG (JSON or TOML: a list of trials, or base + grid + repeats).",
