@@ -97,12 +97,8 @@ END
 @pytest.mark.timeout(120)
 def test_the_store_opens_a_log_on_read_only_storage_read_only(tmp_path: Path, reliability) -> None:  # type: ignore[no-untyped-def]
     """The fast variant, through the store's API in one process."""
-    _mount_or_skip(tmp_path)
-    _logs(tmp_path / "logs")
     cases = ["clean", "crashed"]
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "PY": sys.executable, "OPENBLAS_NUM_THREADS": "1"}
-    p = subprocess.run(["unshare", "-rm", "sh", "-c", API, "sh", str(tmp_path), *cases], env=env, capture_output=True, text=True, timeout=110)
-    assert p.returncode == 0, p.stderr
+    p = _run_on_read_only_copies(tmp_path, API, cases, timeout=110)
     got = json.loads(p.stdout.strip().splitlines()[-1])
     opened = 0
     for case in cases:
@@ -112,6 +108,18 @@ def test_the_store_opens_a_log_on_read_only_storage_read_only(tmp_path: Path, re
         assert "read-only storage" in g["refused"] and "corrupt" not in g["refused"]
         opened += 1
     reliability.record("log_integrity", "readonly_opened", opened, of=len(cases), cls="store")
+
+
+def _run_on_read_only_copies(tmp_path: Path, script: str, cases: list[str], *, timeout: float) -> subprocess.CompletedProcess[str]:
+    """Write the logs of ``cases`` and run the shell ``script`` on their read-only copies in
+    a user and mount namespace (skipped where that is not allowed); it must exit 0."""
+    _mount_or_skip(tmp_path)
+    _logs(tmp_path / "logs")
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "PY": sys.executable, "OPENBLAS_NUM_THREADS": "1"}
+    p = subprocess.run(["unshare", "-rm", "sh", "-c", script, "sh", str(tmp_path), *cases], env=env, capture_output=True, text=True,
+                       timeout=timeout)
+    assert p.returncode == 0, p.stderr
+    return p
 
 
 def _mount_or_skip(tmp_path: Path) -> None:
@@ -130,12 +138,8 @@ def _mount_or_skip(tmp_path: Path) -> None:
 @pytest.mark.timeout(300)
 def test_a_log_on_read_only_storage_opens_read_only_and_says_so(tmp_path: Path, reliability) -> None:  # type: ignore[no-untyped-def]
     """``session list``, ``export`` and ``resume`` on the read-only copies."""
-    _mount_or_skip(tmp_path)
-    _logs(tmp_path / "logs")
     cases = ["clean", "crashed"]
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "PY": sys.executable, "OPENBLAS_NUM_THREADS": "1"}
-    p = subprocess.run(["unshare", "-rm", "sh", "-c", SCRIPT, "sh", str(tmp_path), *cases], env=env, capture_output=True, text=True, timeout=170)
-    assert p.returncode == 0, p.stderr
+    _run_on_read_only_copies(tmp_path, SCRIPT, cases, timeout=170)
     out = tmp_path / "out"
     opened = 0
     for case in cases:
