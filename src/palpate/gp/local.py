@@ -106,7 +106,7 @@ class LocalGPOptions:
 class _Tile:
     """An exact GP on the pseudo-observations near one tile of the grid."""
 
-    __slots__ = ("idx", "box", "grid", "n", "X", "y", "w", "bins", "L", "a", "b", "V", "nv", "s0", "mean_cache")
+    __slots__ = ("idx", "box", "grid", "n", "X", "y", "w", "bins", "L", "a", "b", "V", "nv", "s0", "mean_cache", "src", "srow")
 
     def __init__(self, idx: NDArray[np.intp], box: tuple[float, float, float, float], grid: F64) -> None:
         self.idx = idx
@@ -125,6 +125,9 @@ class _Tile:
         self.nv = 0  # rows of V that are valid
         self.s0 = np.ones(len(idx))
         self.mean_cache: F64 | None = None
+        # the raw samples behind each row: row ``srow[k]`` averages raw sample ``src[k]``
+        self.src = np.empty(0, dtype=np.int64)
+        self.srow = np.empty(0, dtype=np.int64)
 
     @property
     def cap(self) -> int:
@@ -446,23 +449,29 @@ class LocalGP:
             raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (the sample is not used)")
         if len(Xa) == 0:
             return self
-        pos, val, wt, bins = self._aggregate(Xa, ya)
+        pos, val, wt, bins, inv = self._aggregate(Xa, ya)
         plan = self._plan_rows(pos)
         self._check_budget(plan)
         # Commit raw data and cells, then factor rows per tile.
+        raw0 = self._nraw
         self._append_raw(Xa, ya)
         self._cells.update(bins.tolist())
+        at = np.full(len(pos), -1, dtype=np.int64)
         for t, sel in plan.items():
-            self._tile_append(self._tiles[t], pos[sel], val[sel], wt[sel], bins[sel])
+            at[:] = -1
+            at[sel] = np.arange(len(sel))
+            mem = np.flatnonzero(at[inv] >= 0)
+            self._tile_append(self._tiles[t], pos[sel], val[sel], wt[sel], bins[sel], (raw0 + mem, at[inv[mem]]))
         self.version += 1
         self._mean_cache = None
         return self
 
-    def _aggregate(self, X: F64, y: F64) -> tuple[F64, F64, F64, I64]:
-        """Group samples by cell: rows' centroids (g, 2), mean values (g,), counts (g,), cell keys (g,)."""
+    def _aggregate(self, X: F64, y: F64) -> tuple[F64, F64, F64, I64, I64]:
+        """Group samples by cell: rows' centroids (g, 2), mean values (g,), counts (g,),
+        cell keys (g,), and the row of each sample (m,)."""
         if self.cell <= 0:
             keys = -1 - np.arange(self._nraw, self._nraw + len(X), dtype=np.int64)
-            return X.copy(), y.copy(), np.ones(len(X)), keys
+            return X.copy(), y.copy(), np.ones(len(X)), keys, np.arange(len(X), dtype=np.int64)
         c = np.floor((X - self._lo) / self.cell).astype(np.int64)
         c = np.clip(c, 0, self._ncell - 1)
         key = c[:, 0] * int(self._ncell[1]) + c[:, 1]
@@ -473,7 +482,7 @@ class LocalGP:
         sx: F64 = np.bincount(inv, X[:, 0], minlength=len(u)).astype(np.float64)
         sy: F64 = np.bincount(inv, X[:, 1], minlength=len(u)).astype(np.float64)
         cen = np.column_stack([sx / w, sy / w])
-        return cen, val, w, u.astype(np.int64)
+        return cen, val, w, u.astype(np.int64), inv.astype(np.int64)
 
     def _plan_rows(self, pos: F64) -> dict[int, NDArray[np.intp]]:
         """For each tile, the indices of ``pos`` (m, 2) inside its extended box."""
@@ -556,8 +565,10 @@ class LocalGP:
     def _diag(self, w: F64) -> F64:
         return np.maximum(self.jitter_used / w, self.jitter)
 
-    def _tile_append(self, tile: _Tile, Xn: F64, yn: F64, wn: F64, bn: I64) -> None:
-        """Append rows to a tile's factor (block Cholesky update, O(n^2 m))."""
+    def _tile_append(self, tile: _Tile, Xn: F64, yn: F64, wn: F64, bn: I64,
+                     members: tuple[I64, I64] | None = None) -> None:
+        """Append rows to a tile's factor (block Cholesky update, O(n^2 m)); ``members``:
+        the raw samples behind the new rows and the new row (0..m-1) each is in."""
         n, m = tile.n, len(Xn)
         self._reserve(tile, n + m)
         K22 = self.kernel(Xn, Xn)
@@ -587,6 +598,9 @@ class LocalGP:
         tile.b[sl] = solve_triangular(L22, 1.0 - L12.T @ tile.b[:n], lower=True, check_finite=False)
         tile.n = n + m
         tile.mean_cache = None
+        if members is not None:
+            tile.src = np.concatenate([tile.src, members[0]])
+            tile.srow = np.concatenate([tile.srow, n + members[1]])
         ratio = self.options.compact_ratio
         if math.isfinite(ratio) and tile.n >= 32:
             distinct = len(np.unique(tile.bins[: tile.n]))
@@ -604,6 +618,7 @@ class LocalGP:
         sx: F64 = np.bincount(inv, wr * tile.X[:n, 0], minlength=len(u)) / w
         sy: F64 = np.bincount(inv, wr * tile.X[:n, 1], minlength=len(u)) / w
         X = np.column_stack([sx, sy])
+        tile.srow = inv[tile.srow].astype(np.int64)
         tile.n = 0
         tile.nv = 0
         tile.s0[:] = 1.0
@@ -727,6 +742,34 @@ class LocalGP:
             return LocalFantasy(self, self.version, s0)
         idx = np.asarray(subset, dtype=np.intp).reshape(-1)
         return LocalFantasy(self, self.version, s0[idx].copy(), subset=idx)
+
+    def set_targets(self, y: ArrayLike) -> LocalGP:
+        """Replace the values of the told samples by ``y`` (n,), in the order they were
+        told, keeping the positions, the tiles' factors and grid rows; returns self.
+
+        Each tile row is the mean of the raw samples it holds, so its value is
+        recomputed from ``y`` and the row's ``a = L^-1 y`` by one triangular solve per
+        tile; the posterior equals that of a model told ``y`` in the same calls. Raises
+        ``DataError`` (changing nothing) on non-finite or mis-sized ``y``.
+        """
+        n = self._nraw
+        ya = np.asarray(y, dtype=np.float64).reshape(-1)
+        if len(ya) != n:
+            raise DataError(f"set_targets needs one value per told sample ({n}); got {len(ya)}")
+        if not np.all(np.isfinite(ya)):
+            i = int(np.argwhere(~np.isfinite(ya))[0, 0])
+            raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (nothing was replaced)")
+        self._rawy[:n] = ya
+        for tile in self._tiles:
+            k = tile.n
+            if k == 0:
+                continue
+            tile.y[:k] = np.bincount(tile.srow, ya[tile.src], minlength=k)[:k] / tile.w[:k]
+            tile.a[:k] = solve_triangular(tile.L[:k, :k], tile.y[:k], lower=True, check_finite=False)
+            tile.mean_cache = None
+        self.version += 1
+        self._mean_cache = None
+        return self
 
     # --- hyperparameters ------------------------------------------------------------------
     def set_hyperparameters(self, hyper: GPHyperparameters) -> LocalGP:

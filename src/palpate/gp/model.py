@@ -762,6 +762,33 @@ class GaussianProcess:
         self._reset()
         return self.add(Xa, ya)
 
+    def set_targets(self, y: ArrayLike) -> GaussianProcess:
+        """Replace the targets of the told points by ``y`` (n,), in the order they were
+        told, keeping the points and the factor; returns self.
+
+        The Cholesky factor and the grid rows depend on the points only, so this costs
+        two triangular solves and one (N, n) product: ``a = L^-1 y`` and the grid's
+        running mean ``V^T a`` (from the stored rows; with ``rows_dtype="float32"`` the
+        rounding of the stored rows enters it). The posterior equals that of a GP told
+        ``y`` at the same points. Raises ``DataError`` (changing nothing) on non-finite
+        or mis-sized ``y``.
+        """
+        n = self.n
+        ya = np.asarray(y, dtype=np.float64).reshape(-1)
+        if len(ya) != n:
+            raise DataError(f"set_targets needs one value per told point ({n}); got {len(ya)}")
+        if not np.all(np.isfinite(ya)):
+            i = int(np.argwhere(~np.isfinite(ya))[0, 0])
+            raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (nothing was replaced)")
+        if n == 0:
+            return self
+        self._y[:n] = ya
+        self._a[:n] = solve_triangular(self._L[:n, :n], ya, lower=True, check_finite=False)
+        if self._V is not None:
+            self._Va = np.asarray(self._V[:n].T.astype(np.float64, copy=False) @ self._a[:n], dtype=np.float64)
+        self.version += 1
+        return self
+
     def set_hyperparameters(self, hyper: GPHyperparameters) -> GaussianProcess:
         """Change hyperparameters and refactor the existing data; returns self.
 

@@ -96,6 +96,11 @@ class GridModel(Protocol):
         """Posterior mean and latent std, each (m,), at ``points`` (m, 2) metres."""
         ...
 
+    def set_targets(self, y: ArrayLike) -> GridModel:
+        """Replace the told values by ``y`` (n,), in the order told (the points, and so
+        the factor, unchanged)."""
+        ...
+
     def fantasy(self, subset: ArrayLike | None = None) -> VarianceFantasy:
         """Start a variance-only conditioning of the grid, or of the grid indices ``subset``
         only (its ``variance`` then has len(subset) entries)."""
