@@ -203,6 +203,13 @@ class ModelConfig:
     ``lengthscale_select``: candidate lengthscales (metres), chosen with the kernel (among
     ``kernel_select``, or the kernel alone) by the largest log marginal likelihood after
     every completed batch (:func:`palpate.gpas.evidence.select_hyperparameters`).
+
+    ``drift``: a sliding probe's baseline moves between slides and along them. After
+    every completed batch the drift-aware model (:func:`palpate.gp.drift.fit_drift`,
+    each ``tell`` one slide) is fitted on the slides so far and chooses by evidence
+    between no baseline, an offset per slide and a slowly varying baseline per slide;
+    the GP then holds the drift-corrected readings (the points unchanged). Where the
+    evidence chooses no baseline the GP keeps the readings as told.
     """
 
     kernel: str = "matern32"
@@ -215,6 +222,7 @@ class ModelConfig:
     fit_hyperparameters: bool = False
     trend_select: bool = False
     lengthscale_select: tuple[float, ...] | None = None
+    drift: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.lengthscale, list):
@@ -234,6 +242,8 @@ class ModelConfig:
             raise ConfigError(f"model.mean must be zero, constant, baseline or linear; got {self.mean!r}")
         if not isinstance(self.trend, bool):
             raise ConfigError(f"model.trend must be true or false; got {self.trend!r}")
+        if not isinstance(self.drift, bool):
+            raise ConfigError(f"model.drift must be true or false; got {self.drift!r}")
         if not isinstance(self.trend_select, bool):
             raise ConfigError(f"model.trend_select must be true or false; got {self.trend_select!r}")
         if self.trend_select and self.mean != "zero":

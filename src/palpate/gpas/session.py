@@ -42,6 +42,7 @@ from palpate.gpas.levels import LevelRule, PlateauLevel, make_level_rule
 from palpate.gpas.picks import batch_score, interior_count, select_kernel
 from palpate.gpas.planning import Batch, Tour, plan_tour, select_batch
 from palpate.gpas.plateau import PlateauFit, signed_distance_to_level
+from palpate.gpas.slides import SlideDrift
 from palpate.gpas.snapshot import Level, Posterior
 from palpate.gpas.tilt import TILT_CHI2, Tilt, estimate_tilt
 from palpate.gpas.travel import select_travel_batch
@@ -143,6 +144,8 @@ class Session:
         self._level: tuple[int, Level] | None = None
         self._cover_now = False
         self._hidden: tuple[int, float] | None = None
+        #: The drift-aware model on the told slides (``model.drift``), or None.
+        self.slide_drift: SlideDrift | None = SlideDrift() if cfg.model.drift else None
 
     # --- state ---------------------------------------------------------------------
     @property
@@ -425,8 +428,11 @@ class Session:
         fantasy = None
         if pend is not None and pend.batch is not None and pend.batch.fantasy is not None and len(P) == len(pend.plan.points):
             fantasy = pend.batch.fantasy
+        n0 = self.gp.n
         self.gp.add(P, v, fantasy=fantasy)
         self._visited.append(P.copy())
+        if self.slide_drift is not None:
+            self.slide_drift.told(P, v, gp_points=self.gp.X[n0:], gp_values=self.gp.y[n0:])
         if self.config.model.fit_hyperparameters and self.gp.n >= 20:
             self.gp.fit_hyperparameters(rng=self.config.seed + self.iteration)
         # Which planned points are now covered?
@@ -436,6 +442,8 @@ class Session:
             if pend.batch is not None:
                 self._chosen[pend.batch.indices] = True
             if not remaining:
+                if self.slide_drift is not None:
+                    self.slide_drift.refit(self.gp)  # the corrected targets (set_targets: a new version)
                 if self.config.model.trend_select and isinstance(self.gp, GaussianProcess):
                     self._select_trend()
                 mc = self.config.model
@@ -456,6 +464,8 @@ class Session:
                         "kernel": getattr(getattr(self.gp, "hyper", None), "kernel", None),
                         "trend": self.trend,
                         "tilt": None if self.tilt is None else list(self.tilt.slope),
+                        **({"drift": self.slide_drift.fit.model if self.slide_drift.fit else None}
+                           if self.slide_drift is not None else {}),
                     }
                 )
                 self.path_length += pend.plan.tour_length

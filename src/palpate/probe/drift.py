@@ -11,21 +11,25 @@ kinds, each a function of the slide index and the path length along the slide:
   length, ``a`` uniform in (-``amplitude``, ``amplitude``);
 * ``"none"``: no drift.
 
-The offsets are in reading units; ``seed`` fixes them.
+The offsets are in reading units; ``seed`` fixes them. :class:`DriftingSensor` puts a
+drift on any :class:`~palpate.probe.sensor.Sensor` (the interface a real probe is read
+through), slide by slide as the probe moves.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from palpate.errors import ConfigError
+from palpate.probe.sensor import ProbeReading, Sensor
 
-__all__ = ["DRIFT_KINDS", "DriftKind", "ProbeDrift"]
+__all__ = ["DRIFT_KINDS", "DriftKind", "ProbeDrift", "DriftingSensor"]
 
 F64 = NDArray[np.float64]
 DriftKind = Literal["none", "row", "partial", "ramp"]
@@ -46,9 +50,10 @@ class ProbeDrift:
         if not (self.amplitude >= 0 and math.isfinite(self.amplitude)):
             raise ConfigError(f"ProbeDrift.amplitude must be >= 0 reading units; got {self.amplitude!r}")
 
-    def offsets(self, slide: ArrayLike, along: ArrayLike) -> F64:
+    def offsets(self, slide: ArrayLike, along: ArrayLike, *, length: float | None = None) -> F64:
         """The baseline offset (m,) reading units of samples on ``slide`` (m,) at path
-        length ``along`` (m,) m from the slide's start."""
+        length ``along`` (m,) m from the slide's start; ``length``: every slide's length,
+        m, that partial offsets and ramps are laid along (default: its furthest sample)."""
         r = np.asarray(slide).reshape(-1).astype(np.int64)
         s = np.asarray(along, dtype=np.float64).reshape(-1)
         out = np.zeros(len(s))
@@ -58,15 +63,63 @@ class ProbeDrift:
             m = r == k
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xD21F7, int(k)]))
             sk = s[m]
-            length = float(sk.max()) or 1.0
+            span = (float(sk.max()) if length is None else float(length)) or 1.0
             if self.kind == "row":
                 out[m] = rng.normal(0.0, self.amplitude)
             elif self.kind == "partial":
                 hit, sign, frac, start = rng.random() < 0.5, rng.choice([-1.0, 1.0]), rng.uniform(0.15, 0.5), rng.random() < 0.5
                 if hit:
-                    seg = sk <= frac * length if start else sk >= (1 - frac) * length
+                    seg = sk <= frac * span if start else sk >= (1 - frac) * span
                     out[np.flatnonzero(m)[seg]] = sign * self.amplitude
             else:
                 a = rng.uniform(-self.amplitude, self.amplitude)
-                out[m] = a * (2 * sk / length - 1)
+                out[m] = a * (2 * sk / span - 1)
         return out
+
+
+class DriftingSensor:
+    """``sensor`` whose readings carry ``drift``, as a real probe's do.
+
+    A slide starts with each new contact (a reading in contact after one out of
+    contact, a non-finite value) and with :meth:`new_slide` (a re-seated contact);
+    ``position()`` is where the tip is now (any frame, metres), whose travel between
+    readings in contact is the path length along the slide. Partial offsets and ramps
+    are laid along ``slide_length`` m. ``poll`` passes through to ``sensor``.
+    """
+
+    def __init__(self, sensor: Sensor, drift: ProbeDrift, position: Callable[[], ArrayLike], *,
+                 slide_length: float = 0.05) -> None:
+        if not (slide_length > 0 and math.isfinite(slide_length)):
+            raise ConfigError(f"DriftingSensor.slide_length must be > 0 metres; got {slide_length!r}")
+        self.sensor = sensor
+        self.drift = drift
+        self.position = position
+        self.slide_length = float(slide_length)
+        #: The current slide (-1 before the first contact) and the path length along it, m.
+        self.slide = -1
+        self.along = 0.0
+        self._last: F64 | None = None
+        self._fresh = True
+        poll = getattr(sensor, "poll", None)
+        if callable(poll):  # a streaming sensor stays one: the controller polls it while sliding
+            self.poll = poll
+
+    def new_slide(self) -> None:
+        """The next reading in contact starts a new slide."""
+        self._fresh = True
+
+    def read(self, *, key: int | None = None) -> ProbeReading:
+        r = self.sensor.read(key=key)
+        if not math.isfinite(r.value):
+            self._fresh = True
+            return r
+        pos = np.asarray(self.position(), dtype=np.float64).reshape(-1)
+        if self._fresh or self._last is None:
+            self.slide += 1
+            self.along = 0.0
+            self._fresh = False
+        else:
+            self.along += float(np.linalg.norm(pos - self._last))
+        self._last = pos
+        off = float(self.drift.offsets([self.slide], [self.along], length=self.slide_length)[0])
+        return replace(r, value=r.value + off)
