@@ -254,10 +254,11 @@ def _evidence_steps(prob: _Problem, theta: F64, model: str, *, skip: set[int], m
     baseline included, raises the log evidence by
     ``(h'a)^2 / (2 (1 + h'K^-1 h)) - log(1 + h'K^-1 h) / 2`` (``a = K^-1 y``). Kept where
     that gain exceeds ``min_gain`` nats and the step's posterior height ``|h'a| / (1 +
-    h'K^-1 h)`` is at least ``min_step``; each side keeps ``min_bins`` bins. The map is
-    continuous across slides, so an inclusion's edge, which its neighbours share, does
-    not pay as a step of one slide. ``within``: only these slides, each with its steps
-    between two path lengths (m)."""
+    h'K^-1 h)`` is at least ``min_step``; each side keeps ``min_bins`` bins. The map
+    is continuous across slides, but a smooth map misfits an inclusion's steep edge on
+    every slide that crosses it, and on all bins that misfit can pay as a step (see
+    ``docs/recordings.md``). ``within``: only these slides, each with its steps between
+    two path lengths (m)."""
     cols: list[NDArray[np.intp]] = []
     meta: list[tuple[int, float]] = []
     for k in np.unique(prob.slide):
