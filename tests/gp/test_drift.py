@@ -55,10 +55,6 @@ def test_turning_the_model_off_and_bad_settings() -> None:
         DriftOptions(healthy_level=1.5)
     with pytest.raises(ConfigError, match="healthy_margin"):
         DriftOptions(healthy_margin=-1e-3)
-    with pytest.raises(ConfigError, match="step_search"):
-        DriftOptions(step_search="guess")  # type: ignore[arg-type]
-    with pytest.raises(ConfigError, match="step_min_evidence"):
-        DriftOptions(step_min_evidence=-1.0)
     with pytest.raises(DataError, match="one entry per sample"):
         fit_drift(P, y[:-1], R)
     with pytest.raises(ConfigError, match="ProbeDrift.kind"):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from palpate.gp.drift import DriftOptions, path_length
+from palpate.gp.drift import DriftOptions
 from palpate.probe.drift import ProbeDrift
 from palpate.runs.sweeps import SweptPhantom, boundary_error, simulated_sweep
 
@@ -23,21 +23,6 @@ def test_small_sweep_row_offsets_are_removed_and_no_drift_keeps_the_plain_map() 
     e0, e1, e_raw = (boundary_error(r, shape, ws) for r in (base, drifted, raw))
     assert e1 < 0.5 * e_raw
     assert e1 < 2.0 * e0 + 0.5
-
-
-@pytest.mark.long
-def test_a_step_on_healthy_tissue_is_found_by_the_evidence_where_the_residual_misses_it() -> None:
-    drift = ProbeDrift("partial", 0.3, seed=0)
-    rec = simulated_sweep(SMALL, drift, seed=0, options=DriftOptions(step_search="healthy"))
-    true = rec.info["true_offsets"]
-    along = path_length(rec.uv, rec.rows)
-    steps = rec.info["drift"]["steps"]
-    assert steps, "no step found"
-    for k, at in steps:  # every step found is a true one, within 1.5 mm
-        m = rec.rows == k
-        jumps = along[m][1:][np.diff(true[m]) != 0]
-        assert len(jumps) and np.min(np.abs(jumps - at)) < 1.5e-3, (k, at, jumps)
-    assert simulated_sweep(SMALL, drift, seed=0).info["drift"]["steps"] == []
 
 
 def _ten_seeds(kind: str, options: DriftOptions | None = None) -> tuple[int, list[float], list[float]]:

@@ -86,11 +86,7 @@ class DriftOptions:
     ``steps``, a slide whose residual shows a step over a straight line (``step_min_gain``
     times what the line and the step leave unexplained, at least ``step_min_noise``
     times the probe's noise high, ``step_min_bins`` bins on each side) gains one step
-    term (at most one per slide). ``step_search``: how the step is found, ``"residual"``
-    (as above), ``"evidence"`` (the step's gain in the log evidence of the chosen model
-    on all bins, more than ``step_min_evidence`` nats, map and baseline fitted jointly)
-    or ``"healthy"`` (that gain on the healthy bins only, the step then placed inside
-    the inclusion's gap where the evidence of all bins puts it). With ``slope``, the refitted ``"drift"`` baseline also
+    term (at most one per slide). With ``slope``, the refitted ``"drift"`` baseline also
     carries a straight line per slide (its own variance), which a ramp is interpolated
     by across the inclusion.
     """
@@ -112,8 +108,6 @@ class DriftOptions:
     step_min_gain: float = 100.0
     step_min_noise: float = 6.0
     step_min_bins: int = 3
-    step_search: Literal["residual", "evidence", "healthy"] = "residual"
-    step_min_evidence: float = 10.0
 
     def __post_init__(self) -> None:
         if not self.models or any(m not in DRIFT_MODELS for m in self.models):
@@ -141,10 +135,6 @@ class DriftOptions:
         if not (self.step_min_gain > 0 and self.step_min_noise >= 0 and self.step_min_bins >= 1):
             raise ConfigError("DriftOptions.step_min_gain must be > 0, step_min_noise >= 0 and step_min_bins >= 1; got "
                               f"{self.step_min_gain!r}, {self.step_min_noise!r}, {self.step_min_bins!r}")
-        if self.step_search not in ("residual", "evidence", "healthy"):
-            raise ConfigError(f"DriftOptions.step_search must be 'residual', 'evidence' or 'healthy'; got {self.step_search!r}")
-        if not (self.step_min_evidence >= 0 and math.isfinite(self.step_min_evidence)):
-            raise ConfigError(f"DriftOptions.step_min_evidence must be >= 0 nats; got {self.step_min_evidence!r}")
         if not (self.penalty >= 0 and math.isfinite(self.penalty)):
             raise ConfigError(f"DriftOptions.penalty must be >= 0; got {self.penalty!r}")
 
@@ -246,72 +236,6 @@ def _find_steps(z: F64, var: F64, slide: NDArray[np.intp], s: F64, *, min_gain: 
     return tuple(out)
 
 
-def _evidence_steps(prob: _Problem, theta: F64, model: str, *, skip: set[int], min_gain: float, min_step: float,
-                    min_bins: int, within: dict[int, tuple[float, float]] | None = None) -> tuple[tuple[int, float], ...]:
-    """The best single step of each slide (not in ``skip``) by the model's evidence: a
-    step term ``c h`` (``h`` the indicator of the bins past the step, ``c`` with the
-    unit prior of the fitted steps) added to the covariance of all bins, map and
-    baseline included, raises the log evidence by
-    ``(h'a)^2 / (2 (1 + h'K^-1 h)) - log(1 + h'K^-1 h) / 2`` (``a = K^-1 y``). Kept where
-    that gain exceeds ``min_gain`` nats and the step's posterior height ``|h'a| / (1 +
-    h'K^-1 h)`` is at least ``min_step``; each side keeps ``min_bins`` bins. The map
-    is continuous across slides, but a smooth map misfits an inclusion's steep edge on
-    every slide that crosses it, and on all bins that misfit can pay as a step (see
-    ``docs/recordings.md``). ``within``: only these slides, each with its steps between
-    two path lengths (m)."""
-    cols: list[NDArray[np.intp]] = []
-    meta: list[tuple[int, float]] = []
-    for k in np.unique(prob.slide):
-        if int(k) in skip or (within is not None and int(k) not in within):
-            continue
-        idx = np.flatnonzero(prob.slide == k)
-        idx = idx[np.argsort(prob.s[idx])]
-        for j in range(min_bins, len(idx) - min_bins + 1):
-            at = 0.5 * float(prob.s[idx[j - 1]] + prob.s[idx[j]])
-            if within is not None and not (within[int(k)][0] <= at <= within[int(k)][1]):
-                continue
-            cols.append(idx[j:])
-            meta.append((int(k), at))
-    if not cols:
-        return ()
-    try:
-        c = cho_factor(prob.cov(theta, model), lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        return ()
-    H = np.zeros((prob.n, len(cols)))
-    for j, rows in enumerate(cols):
-        H[rows, j] = 1.0
-    alpha = cho_solve(c, prob.y, check_finite=False)
-    d = np.einsum("ij,ij->j", H, cho_solve(c, H, check_finite=False))
-    b = H.T @ alpha
-    gain = 0.5 * b * b / (1.0 + d) - 0.5 * np.log1p(d)
-    height = np.abs(b) / (1.0 + d)
-    best: dict[int, int] = {}
-    for j, (k, _) in enumerate(meta):
-        if k not in best or gain[j] > gain[best[k]]:
-            best[k] = j
-    return tuple(meta[j] for j in best.values() if gain[j] > min_gain and height[j] >= min_step)
-
-
-def _place_in_gaps(found: tuple[tuple[int, float], ...], prob: _Problem, healthy: NDArray[np.bool_], theta: F64,
-                   model: str, *, min_bins: int) -> tuple[tuple[int, float], ...]:
-    """Steps found on the healthy bins that fall in a gap (non-healthy bins between the
-    two healthy ones) placed where the evidence of all bins puts them inside that gap."""
-    within: dict[int, tuple[float, float]] = {}
-    for k, at in found:
-        m = (prob.slide == k) & healthy
-        left, right = prob.s[m & (prob.s < at)], prob.s[m & (prob.s > at)]
-        lo = float(left.max()) if len(left) else -np.inf
-        hi = float(right.min()) if len(right) else np.inf
-        if np.any((prob.slide == k) & ~healthy & (prob.s > lo) & (prob.s < hi)):
-            within[k] = (lo, hi)
-    if not within:
-        return found
-    placed = dict(_evidence_steps(prob, theta, model, skip=set(), min_gain=-np.inf, min_step=0.0, min_bins=min_bins,
-                                  within=within))
-    return tuple((k, placed.get(k, at)) for k, at in found)
-
-
 def _m32(d: F64, ell: float) -> tuple[F64, F64]:
     """Matern 3/2 correlation of distances ``d`` and its derivative in log ``ell``."""
     a = _S3 * d / ell
@@ -396,11 +320,6 @@ class _Problem:
         return np.asarray(Kf @ cho_solve(cho_factor(K, lower=True, check_finite=False), y, check_finite=False))
 
     def posterior_alpha(self, theta: F64, model: str) -> F64:
-        K = self.cov(theta, model)
-        return np.asarray(cho_solve(cho_factor(K, lower=True, check_finite=False), self.y, check_finite=False))
-
-    def cov(self, theta: F64, model: str) -> F64:
-        """The bins' covariance (n, n) under ``model`` with ``theta`` (its steps included)."""
         p = np.exp(theta)
         a = _S3 * np.sqrt(self.Du2 / p[1] ** 2 + self.Dv2 / p[2] ** 2)
         K = 1.0 + p[0] ** 2 * (1.0 + a) * np.exp(-a) + np.diag(p[3] ** 2 / self.w) + self.KH
@@ -409,7 +328,7 @@ class _Problem:
         if model == "drift":
             K = K + p[5] ** 2 * _m32(self.Ds, p[6])[0] * self.same + (p[7] ** 2 * self.Ls if len(p) > 7 else 0.0)
         K[np.diag_indices_from(K)] += 1e-8
-        return np.asarray(K)
+        return np.asarray(cho_solve(cho_factor(K, lower=True, check_finite=False), self.y, check_finite=False))
 
 
 def _bin(X: F64, y: F64, slide: NDArray[np.intp], s: F64, cell: float) -> tuple[F64, F64, F64, NDArray[np.intp], F64]:
@@ -537,15 +456,8 @@ def fit_drift(
             found: tuple[tuple[int, float], ...] = ()
             if opt.steps and noise > 0:
                 z = prob.y - fmap
-                if opt.step_search in ("evidence", "healthy"):
-                    found = _evidence_steps(prob.subset(new) if opt.step_search == "healthy" else prob, theta_h, chosen,
-                                            skip={k for k, _ in steps}, min_gain=opt.step_min_evidence,
-                                            min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
-                    if found and opt.step_search == "healthy":
-                        found = _place_in_gaps(found, prob, new, theta_h, chosen, min_bins=opt.step_min_bins)
-                else:
-                    found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
-                                        min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
+                found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
+                                    min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
                 found = tuple(st for st in found if all(st[0] != o[0] for o in steps))  # one step per slide
             if np.array_equal(new, keep) and not found:
                 break
