@@ -1,0 +1,262 @@
+"""Variants of the default method ``adaptive`` at the noise rows of Table 3.1, paired against it.
+
+    python benchmarks/adaptive_variants.py ROWS SEEDS TRIALS VARIANTS [--tumor NAME ...]
+
+``ROWS``: Table 3.1 row labels separated by ``;`` (``"noise 5%;noise 25%"``); ``SEEDS``:
+base seeds separated by ``,`` (the tuning seeds ``7,8,9``); ``TRIALS``: trials per cell
+and seed (trial ``t`` of a cell has the table's seed, so ``base`` here is
+``palpate table31 -m adaptive --seed S`` trial by trial); ``VARIANTS``: names of
+:data:`VARIANTS` separated by ``;``. Prints, per cell, each variant's mean error ± standard
+error and its paired difference against ``base`` with the number of trials it wins.
+
+The variants change internals of :mod:`palpate.gpas` for the duration of one variant's
+trials (``unittest.mock.patch``), so that the ones not adopted need no configuration
+field: they are a record of what was tried (docs/methods.md, "The default method on
+Table 3.1"), not features. They run in one process (one BLAS thread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from typing import Any
+from unittest import mock
+
+import numpy as np
+from scipy.special import ndtr
+
+import palpate.gpas.acquisition as acquisition
+import palpate.gpas.picks as picks
+import palpate.gpas.session as session
+from palpate.errors import NumericalFailure
+from palpate.experiments.protocols import TABLE31_ROWS
+from palpate.experiments.table31 import table31_specs
+from palpate.experiments.trial import simulate
+from palpate.gpas.config import apply_overrides
+
+NOMINAL: dict[str, float] = {}
+
+
+def _noise_by_evidence(factors: tuple[float, ...], floor: float = 0.01) -> Callable[..., None]:
+    """A kernel choice that also chooses the GP's noise std among ``factors`` times the
+    nominal one (floored at ``floor`` of the range) by the largest marginal likelihood."""
+
+    def select(gp: Any, candidates: Any) -> None:
+        if gp.n < 10:
+            return
+        hp, nominal = gp.hyper, NOMINAL["noise"]
+        best, best_lml = None, -math.inf
+        for k in candidates:
+            for f in factors:
+                h = replace(hp, kernel=k, noise_std=max(nominal * f, floor))
+                try:
+                    v = gp.log_marginal_likelihood(h)
+                except (NumericalFailure, np.linalg.LinAlgError):
+                    continue
+                if math.isfinite(v) and v > best_lml + 1e-9:
+                    best, best_lml = h, v
+        if best is not None and best != hp:
+            gp.set_hyperparameters(best)
+
+    return select
+
+
+def _interior_always(orig: Callable[..., int]) -> Callable[..., int]:
+    def count(per_batch: int, acq: Any, level: Any, *, plateau: bool) -> int:
+        return orig(per_batch, acq, level, plateau=True)
+    return count
+
+
+def _interior_in_evr(orig: Callable[..., int], k: int) -> Callable[..., int]:
+    def count(per_batch: int, acq: Any, level: Any, *, plateau: bool) -> int:
+        return k if acq.name == "evr" else orig(per_batch, acq, level, plateau=plateau)
+    return count
+
+
+def _interior_while_unfitted(orig: Callable[..., int], k: int) -> Callable[..., int]:
+    from palpate.gpas.plateau import PlateauFit
+
+    def count(per_batch: int, acq: Any, level: Any, *, plateau: bool) -> int:
+        n = orig(per_batch, acq, level, plateau=plateau)
+        return k if n and not isinstance(level.fit, PlateauFit) else n
+    return count
+
+
+def _misclassification_with_level_std(self: Any, mu: Any, sigma: Any, *, level: float, scale: float) -> Any:
+    z = -np.abs(mu - level) / np.sqrt(sigma ** 2 + LEVEL_STD["value"] ** 2)
+    return np.asarray(ndtr(z), dtype=np.float64) + 1e-9 * sigma / scale
+
+
+LEVEL_STD = {"value": 0.0}
+
+
+def _level_estimate_recording(orig: Callable[..., Any]) -> Callable[..., Any]:
+    def level_estimate(self: Any) -> Any:
+        lvl = orig(self)
+        LEVEL_STD["value"] = float(lvl.std or 0.0)
+        return lvl
+    return level_estimate
+
+
+def _inner_contour_picks(orig: Callable[..., Any], q: float) -> Callable[..., Any]:
+    """Interior picks at the contour ``h + q (max mu - h)`` instead of the deepest point."""
+
+    def pick_score(self: Any, j: int, sigma: Any, idx: Any = None) -> Any:
+        if self.kind(j) != 0:
+            return orig(self, j, sigma, idx)
+        mean = self.mean if idx is None else self.mean[idx]
+        h_in = self.h + q * (float(self.mean.max()) - self.h)
+        return np.asarray(ndtr(-np.abs(mean - h_in) / sigma)) + 1e-9 * sigma
+    return pick_score
+
+
+def _start_from_sample_means(orig: Callable[..., Any]) -> Callable[..., Any]:
+    """The plateau level's fallback: the implicit level of the mean clipped to the range of
+    the mean at the samples (not of the samples' values, which the noise widens)."""
+    from palpate.gpas.boundary import implicit_level
+    from palpate.gpas.snapshot import Level
+
+    def compute(self: Any, mu: Any, workspace: Any, X: Any, y: Any) -> Any:
+        lvl = orig(self, mu, workspace, X, y)
+        if lvl.fit is not None:
+            return lvl
+        m, grid = np.asarray(mu), np.asarray(workspace.grid)
+        at = m[np.argmin(((grid[None, :, :] - np.asarray(X)[:, None, :]) ** 2).sum(-1), axis=1)]
+        if np.ptp(at) <= 0:
+            return lvl
+        return Level(implicit_level(np.clip(m, float(at.min()), float(at.max())), self.alpha), lvl.std, None,
+                     lvl.fallback)
+    return compute
+
+
+def final_evidence_average(sim: Any) -> float:
+    """The error of the final region ``{mu_bar > h}``, ``mu_bar`` the posterior means under SE
+    and Matern 5/2 at 3, 3.5, 4 and 4.5 mm weighted by their marginal likelihoods (the
+    session's samples and level)."""
+    from palpate.gpas.boundary import evaluate, region
+
+    ses = sim.session
+    gp, hp0, h = ses.gp, ses.gp.hyper, ses.level()
+    means, lml = [], []
+    for k in ("se", "matern52"):
+        for ls in (3e-3, 3.5e-3, 4e-3, 4.5e-3):
+            hp = replace(hp0, kernel=k, lengthscale=ls)
+            lml.append(gp.log_marginal_likelihood(hp))
+            gp.set_hyperparameters(hp)
+            means.append(np.array(gp.grid_mean))
+    gp.set_hyperparameters(hp0)
+    w = np.exp(np.array(lml) - max(lml))
+    mu = np.tensordot(w / w.sum(), np.array(means), 1)
+    return float(evaluate(region(mu, ses.workspace, h), sim.truth, ses.workspace).error_percent)
+
+
+@contextlib.contextmanager
+def _patched(name: str) -> Iterator[list[str]]:
+    """The overrides of variant ``name``, with its patches applied while in the block."""
+    with contextlib.ExitStack() as stack:
+        def patch(target: Any, attr: str, new: Any) -> None:
+            stack.enter_context(mock.patch.object(target, attr, new))
+
+        overrides: list[str] = []
+        if name in ("base", "final-evidence-average"):
+            pass
+        elif name == "start-from-sample-means":
+            import palpate.gpas.levels as levels
+
+            patch(levels.PlateauLevel, "compute", _start_from_sample_means(levels.PlateauLevel.compute))
+        elif name == "known":
+            overrides = ["level.known=0.5", "level.rule=known"]
+        elif name == "known-interior":
+            overrides = ["level.known=0.5", "level.rule=known"]
+            patch(session, "interior_count", _interior_always(picks.interior_count))
+        elif name.startswith("noise-factor-"):
+            patch(session, "select_kernel", _noise_by_evidence((float(name.rsplit("-", 1)[1]),), floor=0.0))
+        elif name == "noise-evidence":
+            patch(session, "select_kernel", _noise_by_evidence((0.35, 0.5, 0.71, 1.0, 1.41, 2.0)))
+        elif name == "lengthscale-evidence":
+            overrides = ["model.lengthscale_select=3e-3,3.5e-3,4.5e-3"]
+        elif name == "level-std-in-acquisition":
+            patch(acquisition.MisclassificationProbability, "__call__", _misclassification_with_level_std)
+            patch(session.Session, "level_estimate", _level_estimate_recording(session.Session.level_estimate))
+        elif name.startswith("interior-above-"):
+            patch(picks, "INTERIOR_ABOVE", float(name.rsplit("-", 1)[1]))
+        elif name.startswith("interior-unfitted-"):
+            patch(session, "interior_count", _interior_while_unfitted(picks.interior_count, int(name.rsplit("-", 1)[1])))
+        elif name.startswith("interior-in-evr-"):
+            patch(session, "interior_count", _interior_in_evr(picks.interior_count, int(name.rsplit("-", 1)[1])))
+        elif name.startswith("inner-contour-"):
+            patch(picks.BatchScore, "pick_score", _inner_contour_picks(picks.BatchScore.pick_score,
+                                                                      float(name.rsplit("-", 1)[1])))
+        else:
+            raise SystemExit(f"unknown variant {name!r}; expected one of {', '.join(VARIANTS)}")
+        yield overrides
+
+
+#: The variants (``name``: what it changes); names ending in ``-X`` take a number.
+VARIANTS = {
+    "base": "adaptive as it is",
+    "known": "the level known, 0.5 (not data-driven; no interior picks follow)",
+    "known-interior": "the level known, with 2 interior picks in every boundary batch",
+    "noise-evidence": "the GP noise std chosen with the kernel by evidence, 0.35 to 2 times the nominal",
+    "noise-factor-X": "the GP noise std X times the nominal from the 10th measurement on",
+    "lengthscale-evidence": "the lengthscale chosen with the kernel by evidence among 3, 3.5 and 4.5 mm",
+    "level-std-in-acquisition": "misclassification probability Phi(-|mu - h| / sqrt(sigma^2 + sigma_h^2))",
+    "interior-above-X": "interior picks while the level's standard error exceeds X of the contrast (0.01)",
+    "interior-unfitted-X": "X interior picks (not 2) while no plateau fit is accepted",
+    "interior-in-evr-X": "X interior picks in each EVR batch too",
+    "inner-contour-X": "interior picks at the contour h + X (max mu - h), not the deepest point",
+    "start-from-sample-means": "the plateau level's fallback from the range of the mean at the samples",
+    "final-evidence-average": "the final region from the evidence-weighted mean over kernels and lengthscales",
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("rows")
+    ap.add_argument("seeds")
+    ap.add_argument("trials", type=int)
+    ap.add_argument("variants")
+    ap.add_argument("--tumor", action="append", default=None)
+    a = ap.parse_args()
+    from threadpoolctl import threadpool_limits
+
+    labels = a.rows.split(";")
+    rows = [r for r in TABLE31_ROWS if r.label in labels]
+    tumors = a.tumor or ["disk", "horseshoe"]
+    variants = a.variants.split(";")
+    errors: dict[tuple[str, str, str], list[float]] = {}
+    warnings.simplefilter("ignore")
+    with threadpool_limits(1):
+        for variant in variants:
+            with _patched(variant) as overrides:
+                for seed in (int(s) for s in a.seeds.split(",")):
+                    for spec in table31_specs(trials=a.trials, seed=seed, methods=["adaptive"]):
+                        row = next((r for r in rows if (r.noise, r.bias) == (spec.noise, spec.bias)), None)
+                        if row is None or spec.tumor not in tumors:
+                            continue
+                        if overrides:
+                            spec = replace(spec, config=apply_overrides(spec.config, overrides))
+                        NOMINAL["noise"] = spec.config.model.noise_std
+                        sim = simulate(spec)
+                        err = (final_evidence_average(sim) if variant == "final-evidence-average"
+                               else sim.session.metrics(sim.truth).error_percent)
+                        errors.setdefault((variant, row.label, spec.tumor), []).append(err)
+    for row in rows:
+        for tumor in tumors:
+            line = f"{row.label} {tumor}:"
+            base = np.array(errors.get(("base", row.label, tumor), []))
+            for v in variants:
+                e = np.array(errors[(v, row.label, tumor)])
+                line += f"  {v} {e.mean():.3f} ± {e.std(ddof=1) / math.sqrt(len(e)):.3f}"
+                if v != "base" and len(base) == len(e):
+                    d = e - base
+                    line += f" (paired {d.mean():+.3f} ± {d.std(ddof=1) / math.sqrt(len(d)):.3f}, wins {int((d < 0).sum())}/{len(d)})"
+            print(line)
+
+
+if __name__ == "__main__":
+    main()
