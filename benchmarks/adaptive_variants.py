@@ -1,6 +1,6 @@
 """Variants of the default method ``adaptive`` at the noise rows of Table 3.1, paired against it.
 
-    python benchmarks/adaptive_variants.py ROWS SEEDS TRIALS VARIANTS [--tumor NAME ...]
+    python benchmarks/adaptive_variants.py ROWS SEEDS TRIALS VARIANTS [--tumor NAME ...] [--diagnose]
 
 ``ROWS``: Table 3.1 row labels separated by ``;`` (``"noise 5%;noise 25%"``); ``SEEDS``:
 base seeds separated by ``,`` (the tuning seeds ``7,8,9``); ``TRIALS``: trials per cell
@@ -133,6 +133,33 @@ def _start_from_sample_means(orig: Callable[..., Any]) -> Callable[..., Any]:
     return compute
 
 
+INTERIOR: list[int] = []
+
+
+def _interior_counted(orig: Callable[..., int]) -> Callable[..., int]:
+    def count(*args: Any, **kwargs: Any) -> int:
+        n = orig(*args, **kwargs)
+        INTERIOR.append(n)
+        return n
+    return count
+
+
+def diagnosis(sim: Any) -> dict[str, float]:
+    """What limits one finished trial (see the module docstring)."""
+    from palpate.gpas.boundary import evaluate, region
+
+    ses = sim.session
+    m = ses.metrics(sim.truth)
+    gp, hp = ses.gp, ses.gp.hyper
+    lml = {f: gp.log_marginal_likelihood(replace(hp, noise_std=hp.noise_std * f)) for f in (0.5, 0.7, 1.0, 1.4, 2.0)}
+    return {"level": ses.level(),
+            "error_true_level": evaluate(region(ses.posterior().mean, ses.workspace, 0.5), sim.truth,
+                                         ses.workspace).error_percent,
+            "area_diff_mm2": m.estimated_area_mm2 - m.true_area_mm2, "hausdorff_mm": m.hausdorff_mm,
+            "gp_noise": hp.noise_std * gp.scale, "noise_factor": max(lml, key=lambda f: lml[f]),
+            "interior": float(sum(INTERIOR))}
+
+
 def final_evidence_average(sim: Any) -> float:
     """The error of the final region ``{mu_bar > h}``, ``mu_bar`` the posterior means under SE
     and Matern 5/2 at 3, 3.5, 4 and 4.5 mm weighted by their marginal likelihoods (the
@@ -221,6 +248,7 @@ def main() -> None:
     ap.add_argument("trials", type=int)
     ap.add_argument("variants")
     ap.add_argument("--tumor", action="append", default=None)
+    ap.add_argument("--diagnose", action="store_true")
     a = ap.parse_args()
     from threadpoolctl import threadpool_limits
 
@@ -229,10 +257,12 @@ def main() -> None:
     tumors = a.tumor or ["disk", "horseshoe"]
     variants = a.variants.split(";")
     errors: dict[tuple[str, str, str], list[float]] = {}
+    diagnoses: dict[tuple[str, str], list[dict[str, float]]] = {}
     warnings.simplefilter("ignore")
     with threadpool_limits(1):
         for variant in variants:
-            with _patched(variant) as overrides:
+            with _patched(variant) as overrides, mock.patch.object(
+                    session, "interior_count", _interior_counted(session.interior_count)):
                 for seed in (int(s) for s in a.seeds.split(",")):
                     for spec in table31_specs(trials=a.trials, seed=seed, methods=["adaptive"]):
                         row = next((r for r in rows if (r.noise, r.bias) == (spec.noise, spec.bias)), None)
@@ -241,7 +271,10 @@ def main() -> None:
                         if overrides:
                             spec = replace(spec, config=apply_overrides(spec.config, overrides))
                         NOMINAL["noise"] = spec.config.model.noise_std
+                        INTERIOR.clear()
                         sim = simulate(spec)
+                        if a.diagnose and variant == "base":
+                            diagnoses.setdefault((row.label, spec.tumor), []).append(diagnosis(sim))
                         err = (final_evidence_average(sim) if variant == "final-evidence-average"
                                else sim.session.metrics(sim.truth).error_percent)
                         errors.setdefault((variant, row.label, spec.tumor), []).append(err)
@@ -256,6 +289,16 @@ def main() -> None:
                     d = e - base
                     line += f" (paired {d.mean():+.3f} ± {d.std(ddof=1) / math.sqrt(len(d)):.3f}, wins {int((d < 0).sum())}/{len(d)})"
             print(line)
+            if (row.label, tumor) in diagnoses:
+                d = {k: np.array([x[k] for x in diagnoses[(row.label, tumor)]]) for k in diagnoses[(row.label, tumor)][0]}
+                n = len(d["level"])
+                print(f"  base: level {d['level'].min():.3f} to {d['level'].max():.3f}; error at the true level "
+                      f"{d['error_true_level'].mean():.3f}; area difference {d['area_diff_mm2'].mean():+.2f} ± "
+                      f"{d['area_diff_mm2'].std(ddof=1) / math.sqrt(n):.2f} mm2; Hausdorff {d['hausdorff_mm'].mean():.2f} mm; "
+                      f"GP noise {d['gp_noise'].min():.3f} to {d['gp_noise'].max():.3f}; evidence's noise factor "
+                      + ", ".join(f"{f:g} in {int((d['noise_factor'] == f).sum())}" for f in sorted(set(d["noise_factor"])))
+                      + f" of {n}; interior picks {d['interior'].mean():.1f} ({d['interior'].min():.0f} to "
+                      f"{d['interior'].max():.0f})")
 
 
 if __name__ == "__main__":
