@@ -36,7 +36,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg import blas, cho_solve, solve_triangular
 
 from palpate.errors import ConfigError, DataError, GeometryError, NumericalFailure
 from palpate.geometry import as_points
@@ -49,6 +49,9 @@ MeanBasis = Literal["zero", "constant", "baseline", "linear"]
 
 #: Default bound on any (grid points x samples) float64 matrix the GP allocates, bytes.
 DEFAULT_MEMORY_BUDGET = 512 * 2**20
+
+#: Storage of the cached grid rows when a GP is made without ``rows_dtype``.
+DEFAULT_ROWS_DTYPE: Literal["float64", "float32"] = "float64"
 
 
 @dataclass(frozen=True)
@@ -210,12 +213,12 @@ class Fantasy:
         return self
 
     def _columns_usable(self) -> bool:
-        """Whether a candidate's factor row can be read from the grid rows (float64)."""
-        return self.gp._V is not None and self.gp._V.dtype == np.float64
+        """Whether a candidate's factor row can be read from the grid rows."""
+        return self.gp._V is not None
 
     def _column(self, p: F64) -> int | None:
-        """Column of the fantasy's rows at ``p`` (2,) when ``p`` is one of its grid points
-        (float64 grid rows only), else None."""
+        """Column of the fantasy's rows at ``p`` (2,) when ``p`` is one of its grid points,
+        else None."""
         gp = self.gp
         if gp._lattice is None or not self._columns_usable():
             return None
@@ -294,12 +297,15 @@ class GaussianProcess:
         Largest (grid x samples) matrix of grid rows allowed, bytes; adding a point
         beyond it raises ``NumericalFailure`` before allocating (use a scalable model).
     rows_dtype:
-        Storage of the cached grid rows ``V``: ``"float64"`` (default, the reference) or
-        ``"float32"`` (half the memory and memory traffic). With float32 every product
-        with the stored rows is accumulated in float64 (the rows are widened block by
-        block, in cache), and the running mean and variance sums are taken from each
-        new row before it is rounded, so the error is the rounding of the stored rows
-        (relative 6e-8) propagated through later rows, not float32 arithmetic.
+        Storage of the cached grid rows ``V``: ``"float64"`` (the reference) or
+        ``"float32"`` (half the memory and memory traffic); None takes
+        :data:`DEFAULT_ROWS_DTYPE`. With float32, a block of new lattice points (every
+        told batch of a simulated session) is updated in float32 arithmetic (``sgemm``
+        and ``strsm`` on the stored rows) and each block's increments of the running
+        mean and variance sums are added to float64 sums; the other paths (points off
+        the lattice, single rows, fantasies) widen the stored rows to float64 block by
+        block and take each new row's sums before it is rounded. The error is float32
+        rounding (relative 6e-8) propagated through later rows.
     """
 
     def __init__(
@@ -313,9 +319,10 @@ class GaussianProcess:
         memory_budget: int = DEFAULT_MEMORY_BUDGET,
         bounds: tuple[float, float, float, float] | None = None,
         baseline_quantile: float = 0.1,
-        rows_dtype: Literal["float64", "float32"] = "float64",
+        rows_dtype: Literal["float64", "float32"] | None = None,
     ) -> None:
         self.hyper = hyper or GPHyperparameters()
+        rows_dtype = DEFAULT_ROWS_DTYPE if rows_dtype is None else rows_dtype
         if rows_dtype not in ("float64", "float32"):
             raise ConfigError(f"rows_dtype must be 'float64' or 'float32'; got {rows_dtype!r}")
         self.rows_dtype = np.dtype(rows_dtype)
@@ -338,6 +345,8 @@ class GaussianProcess:
         self._lattice = None if self.grid is None else lattice_axes(self.grid)
         self._offset_table: tuple[Kernel, F64] | None = None
         self._offset_table2: tuple[F64, F64] | None = None
+        self._offset_table2_32: NDArray[np.float32] | None = None
+        self._scratch: NDArray[np.float32] | None = None
         self._subset_cells: tuple[NDArray[np.intp], NDArray[np.intp]] | None = None
         # Factorisations under other hyperparameters, kept by set_hyperparameters so that
         # switching back extends them with the new data instead of refactoring everything.
@@ -606,38 +615,51 @@ class GaussianProcess:
         kernel row is copied from the offset table into its row of ``V``, then one BLAS
         ``dgemm`` subtracts ``L12^T V[:n]`` and one ``dtrsm`` applies ``L22^-1``, both on
         ``V``'s own memory (no (m, N) temporaries). Returns False (nothing done) where it
-        does not apply: float32 rows, a grid that is not a lattice, points off it, or a
-        block larger than one grid chunk. The same rows as the chunked path up to the
-        order of rounding (a test checks it)."""
+        does not apply: a grid that is not a lattice, points off it, or a block larger
+        than one grid chunk. The same rows as the chunked path up to the order of rounding
+        (a test checks it).
+
+        With float32 rows the update is ``sgemm`` and ``strsm`` on the stored float32 rows
+        (float32 arithmetic, half the memory traffic of float64), and the running mean and
+        variance sums take each block's increment (a sum of m float32 terms) in float64."""
         assert self._V is not None and self.grid is not None
-        if self._V.dtype != np.float64 or self._lattice is None or self._grid_chunk(m) < self.n_grid:
+        if self._lattice is None or self._grid_chunk(m) < self.n_grid:
             return False
         cells = self._lattice_cells(Xn)
         if cells is None:
             return False
-        from scipy.linalg.blas import dgemm, dtrsm
-
+        single = self._V.dtype == np.float32
+        gemm, trsm = blas.dgemm, (blas.strsm if single else blas.dtrsm)
         xs, ys = self._lattice
         nx, ny = len(xs), len(ys)
-        T2 = self._offsets2()
+        T2 = self._offsets2(self._V.dtype)
         Vs = self._V[n : n + m]
         for j, (cx, cy) in enumerate(cells):
             Vs[j].reshape(ny, nx)[:] = T2[ny - 1 - cy : 2 * ny - 1 - cy, nx - 1 - cx : 2 * nx - 1 - cx]
         Vt = Vs.T  # (N, m), Fortran-ordered: BLAS works on V's memory
-        if n:
-            out = dgemm(-1.0, self._V[:n].T, np.asfortranarray(L12), beta=1.0, c=Vt, overwrite_c=1)
+        if n and single:
+            # numpy's sgemm into a kept scratch block, then one subtraction: faster on these
+            # skinny shapes than scipy's sgemm with beta = 1
+            if self._scratch is None or len(self._scratch) < m:
+                self._scratch = np.empty((max(m, 16), self.n_grid), dtype=np.float32)
+            tmp = self._scratch[:m]
+            np.matmul(L12.T.astype(np.float32), self._V[:n], out=tmp)
+            Vs -= tmp
+        elif n:
+            out = gemm(-1.0, self._V[:n].T, np.asfortranarray(L12), beta=1.0, c=Vt, overwrite_c=1)
             if not np.shares_memory(out, Vt):
                 Vt[:] = out
-        out = dtrsm(1.0, np.asfortranarray(L22), Vt, side=1, lower=1, trans_a=1, overwrite_b=1)
+        out = trsm(1.0, np.asfortranarray(L22, dtype=self._V.dtype), Vt, side=1, lower=1, trans_a=1, overwrite_b=1)
         if not np.shares_memory(out, Vt):
             Vt[:] = out
         self._grid_absorb(n, Vs)
         return True
 
-    def _offsets2(self) -> F64:
+    def _offsets2(self, dtype: np.dtype | type = np.float64) -> F64:
         """The offset table mirrored about zero, (2 ny - 1, 2 nx - 1): entry
         ``[ny - 1 + dy, nx - 1 + dx]`` is ``_offsets()[|dy|, |dx|]``, so the kernel row of a
-        lattice point is one rectangular slice of it (the same values, copied)."""
+        lattice point is one rectangular slice of it (the same values, copied); in
+        ``dtype`` (float64, or float32 rounded once for float32 grid rows)."""
         T = self._offsets()
         if self._offset_table2 is None or self._offset_table2[0] is not T:
             ny, nx = T.shape
@@ -646,6 +668,11 @@ class GaussianProcess:
             T2[ny - 1 :, : nx - 1] = T[:, :0:-1]
             T2[: ny - 1] = T2[2 * ny - 2 : ny - 1 : -1]
             self._offset_table2 = (T, T2)
+            self._offset_table2_32 = None
+        if np.dtype(dtype) == np.float32:
+            if self._offset_table2_32 is None:
+                self._offset_table2_32 = self._offset_table2[1].astype(np.float32)
+            return self._offset_table2_32  # type: ignore[return-value]
         return self._offset_table2[1]
 
     def _grid_kernel(self, A: F64, c0: int = 0, c1: int | None = None) -> F64:
@@ -741,13 +768,21 @@ class GaussianProcess:
         return out
 
     def _grid_absorb(self, i0: int, Vn: F64, c0: int = 0, c1: int | None = None) -> None:
-        """Fold new factor rows ``Vn`` (k, c1 - c0), rows i0.. of V in float64 (before any
-        rounding to the storage type), into the grid's running sums over columns c0..c1."""
+        """Fold new factor rows ``Vn`` (k, c1 - c0), rows i0.. of V, into the grid's running
+        sums (float64) over columns c0..c1: float64 rows before any rounding to the storage
+        type, or the stored float32 rows of the in-place float32 update."""
         c1 = self.n_grid if c1 is None else c1
         i1 = i0 + len(Vn)
-        self._Va[c0:c1] += Vn.T @ self._a[i0:i1]
-        if self.p:
-            self._VB[c0:c1] += Vn.T @ self._B[i0:i1]
+        if Vn.dtype == np.float32:
+            # float32 rows (the in-place float32 update): each block's increment is a sum of
+            # k float32 terms, added to the float64 running sums
+            self._Va[c0:c1] += self._a[i0:i1].astype(np.float32) @ Vn
+            if self.p:
+                self._VB[c0:c1] += (self._B[i0:i1].T.astype(np.float32) @ Vn).T
+        else:
+            self._Va[c0:c1] += Vn.T @ self._a[i0:i1]
+            if self.p:
+                self._VB[c0:c1] += Vn.T @ self._B[i0:i1]
         s0 = self._s0[c0:c1]
         s0 -= np.einsum("ij,ij->j", Vn, Vn)
         np.maximum(s0, 0.0, out=s0)

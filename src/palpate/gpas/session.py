@@ -483,7 +483,7 @@ class Session:
         if want == self.trend:
             return
         new = GaussianProcess(gp.hyper, grid=self.workspace.grid, mean="linear" if want else "zero",
-                              bounds=self.workspace.bounds)
+                              bounds=self.workspace.bounds, rows_dtype=gp.rows_dtype.name)  # type: ignore[arg-type]
         new.add(gp.X, gp.y)
         new.version = gp.version + 1
         self.gp = new
