@@ -56,3 +56,44 @@ def test_analytic_jacobian_matches_finite_differences() -> None:
     g = (t[1] - t[0]) * s * (1 - s)
     J = np.column_stack([1 - s, s, g * k * (d - t[3]), -g * k]) / spread
     assert np.allclose(J, approx_derivative(resid, t, method="3-point"), rtol=1e-5, atol=1e-6)
+
+
+def _soft_l1_cost(fit: object, d: np.ndarray, y: np.ndarray, f_scale: float) -> float:
+    r = (fit.predict(d) - y) / float(np.ptp(y))  # type: ignore[attr-defined]
+    return float(np.sum(f_scale**2 * (np.sqrt(1.0 + (r / f_scale) ** 2) - 1.0)))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_levenberg_marquardt_fit_ends_where_scipy_does_or_lower(seed: int) -> None:
+    # the default solver against scipy's least_squares on the same two-stage robust fit:
+    # outliers, steep and shallow edges, few and many samples
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(12, 120))
+    k = float(rng.choice([300.0, 1400.0, 8000.0, 4.0e4]))
+    d = rng.uniform(-6e-3, 6e-3, n)
+    y = 0.2 + 0.7 * expit(k * (d - 3e-4)) + rng.normal(0, 0.03, n)
+    y[rng.choice(n, max(1, n // 15), replace=False)] += rng.normal(0, 0.3, max(1, n // 15))
+    lm = fit_plateaus(d, y)
+    ref = fit_plateaus(d, y, solver="scipy")
+    spread = float(np.ptp(y))
+    assert lm.level == pytest.approx(ref.level, abs=1e-5 * spread)
+    assert lm.low == pytest.approx(ref.low, abs=1e-4 * spread)
+    assert lm.high == pytest.approx(ref.high, abs=1e-4 * spread)
+    assert lm.level_std == pytest.approx(ref.level_std, rel=1e-3, abs=1e-6 * spread)
+    assert lm.residual_std == pytest.approx(ref.residual_std, rel=1e-3, abs=1e-6 * spread)
+    # the same robust cost (scipy's f_scale from its own first fit), no higher than scipy's
+    f_scale = max(1.5 * ref.residual_std / spread, 1e-6)
+    assert _soft_l1_cost(lm, d, y, f_scale) <= _soft_l1_cost(ref, d, y, f_scale) * (1 + 1e-6)
+
+
+def test_the_levenberg_marquardt_fit_keeps_its_bounds() -> None:
+    # a step sharper than the upper slope bound: the slope ends on the bound, as scipy's
+    d = np.linspace(-5e-3, 5e-3, 41)
+    y = np.where(d > 1e-4, 0.9, 0.2) + np.random.default_rng(3).normal(0, 0.01, len(d))
+    lm = fit_plateaus(d, y, slope_bounds=(100.0, 2000.0))
+    ref = fit_plateaus(d, y, slope_bounds=(100.0, 2000.0), solver="scipy")
+    assert lm.slope <= 2000.0 * (1 + 1e-12)
+    assert lm.slope == pytest.approx(ref.slope, rel=1e-4)
+    assert lm.level == pytest.approx(ref.level, abs=1e-6)
+    with pytest.raises(Exception, match="solver"):
+        fit_plateaus(d, y, solver="newton")

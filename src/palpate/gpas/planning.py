@@ -11,6 +11,7 @@ Rasters, sampled paths and path lengths live in :mod:`palpate.paths`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -42,12 +43,16 @@ def safe_argmax(scores: F64, allowed: NDArray[np.bool_] | None = None) -> int:
     Never returns the index of a NaN (``np.argmax`` does: ``argmax([1, nan, 3]) == 1``);
     raises ``NumericalFailure`` when no finite allowed score exists.
     """
-    s = np.where(np.isfinite(scores), scores, -np.inf)
-    if allowed is not None:
-        s = np.where(allowed, s, -np.inf)
+    s = scores if allowed is None else np.where(allowed, scores, -np.inf)
     i = int(np.argmax(s))
-    if not np.isfinite(s[i]):
-        raise NumericalFailure("no candidate has a finite acquisition score: refusing to choose a target")
+    if not math.isfinite(s[i]):
+        # a NaN (argmax returns the first) or an infinite score: the careful path
+        s = np.where(np.isfinite(scores), scores, -np.inf)
+        if allowed is not None:
+            s = np.where(allowed, s, -np.inf)
+        i = int(np.argmax(s))
+        if not np.isfinite(s[i]):
+            raise NumericalFailure("no candidate has a finite acquisition score: refusing to choose a target")
     return i
 
 
@@ -144,8 +149,10 @@ def _select_pruned(
         upper = acquisition(mu, gp.grid_std, level=level, scale=scale)
         upper = np.where(mask & np.isfinite(upper), upper, -np.inf)
     part = np.argpartition(-upper, m)
-    top, rest = part[:m], part[m:]
-    threshold = float(upper[rest].max()) if len(rest) else -np.inf
+    # in grid order (the gathers of its grid rows run along memory; ties resolve as on the
+    # full grid); the best bound outside it is the partition's pivot, entry m
+    top = np.sort(part[:m])
+    threshold = float(upper[part[m]])
     best = float(upper[top].max())
     if best - threshold <= 1e-6 * abs(best):
         return None, upper  # the subset's bounds barely beat the rest's (a flat prior): widen at once

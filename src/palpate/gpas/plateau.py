@@ -30,6 +30,7 @@ from shapely.geometry.base import BaseGeometry
 from palpate.errors import ConfigError, DataError
 from palpate.geometry import Workspace, as_points
 from palpate.gpas.boundary import region
+from palpate.gpas.sigmoid_fit import LOSSES, solve_sigmoid
 
 __all__ = ["PlateauFit", "DegenerateFit", "fit_plateaus", "signed_distance_to_level"]
 
@@ -99,6 +100,7 @@ def fit_plateaus(
     loss: str = "soft_l1",
     reject_at_lower_bound: bool = True,
     start: PlateauFit | None = None,
+    solver: str = "lm",
 ) -> PlateauFit:
     """Robust fit of ``y = low + (high - low) expit(k (d - d0))`` to samples.
 
@@ -124,6 +126,12 @@ def fit_plateaus(
         A previous fit to start the first (plain) fit from instead of the medians of
         each side (its slope and offset clipped into the bounds): a warm start for data
         that changed little, fewer iterations, and possibly another local optimum.
+    solver:
+        ``"lm"`` (default): :func:`palpate.gpas.sigmoid_fit.solve_sigmoid`, a few
+        Levenberg-Marquardt steps on the same bounded cost (``linear`` and ``soft_l1``
+        losses; others, and the rare fit it does not converge in 50 steps, go to scipy);
+        ``"scipy"``: ``scipy.optimize.least_squares`` (trust-region reflective), the
+        reference.
 
     Returns the :class:`PlateauFit`; raises :class:`DegenerateFit` when the data cannot
     determine both plateaus.
@@ -182,20 +190,34 @@ def fit_plateaus(
         J /= spread
         return J
 
-    try:
-        first = least_squares(resid, x0, jac=jac, bounds=(lb, ub), x_scale=xs)
-        r = resid(first.x)
-        mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
-        f_scale = max(1.5 * mad, 1e-6)
-        res = least_squares(resid, first.x, jac=jac, bounds=(lb, ub), loss=loss, f_scale=f_scale,
-                            x_scale=xs)
-    except (ValueError, FloatingPointError) as exc:  # pragma: no cover - scipy guards most cases
-        raise DegenerateFit(f"plateau fit failed: {exc}") from exc
-    if not res.success:
-        raise DegenerateFit(f"plateau fit did not converge: {res.message}")
-    low, high, logk, off = (float(v) for v in res.x)
+    if solver not in ("lm", "scipy"):
+        raise ConfigError(f"solver must be 'lm' or 'scipy'; got {solver!r}")
+    sol = None
+    if solver == "lm" and loss in LOSSES:
+        first = solve_sigmoid(d, y, spread, x0, lb, ub, xs)
+        if first.converged:
+            r = resid(first.x)
+            mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+            f_scale = max(1.5 * mad, 1e-6)
+            sol = solve_sigmoid(d, y, spread, first.x, lb, ub, xs, loss=loss, f_scale=f_scale)
+    if sol is not None and sol.converged:
+        res_x, res_jac = sol.x, sol.jac
+    else:  # scipy's driver: asked for, another loss, or the few steps did not converge
+        try:
+            first = least_squares(resid, x0, jac=jac, bounds=(lb, ub), x_scale=xs)
+            r = resid(first.x)
+            mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+            f_scale = max(1.5 * mad, 1e-6)
+            res = least_squares(resid, first.x, jac=jac, bounds=(lb, ub), loss=loss, f_scale=f_scale,
+                                x_scale=xs)
+        except (ValueError, FloatingPointError) as exc:  # pragma: no cover - scipy guards most cases
+            raise DegenerateFit(f"plateau fit failed: {exc}") from exc
+        if not res.success:
+            raise DegenerateFit(f"plateau fit did not converge: {res.message}")
+        res_x, res_jac = res.x, res.jac
+    low, high, logk, off = (float(v) for v in res_x)
     k = math.exp(logk)
-    r = resid(res.x) * spread
+    r = resid(res_x) * spread
     rstd = float(np.median(np.abs(r - np.median(r)))) * 1.4826
     if not high > low:
         raise DegenerateFit(f"plateau fit found no step: low {low:.4g} >= high {high:.4g}")
@@ -204,7 +226,7 @@ def fit_plateaus(
     level = 0.5 * (low + high)
     if not (float(y.min()) < level < float(y.max())):
         raise DegenerateFit(f"plateau midpoint {level:.4g} lies outside the data [{y.min():.4g}, {y.max():.4g}]")
-    J = np.asarray(res.jac, dtype=np.float64)
+    J = np.asarray(res_jac, dtype=np.float64)
     try:
         cov = np.linalg.pinv(J.T @ J) * (rstd / spread) ** 2
         lstd = 0.5 * math.sqrt(max(float(cov[0, 0] + cov[1, 1] + 2.0 * cov[0, 1]), 0.0))
