@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from palpate.bench.speed import SpeedResult, Work, count_work, floor_seconds
 from palpate.experiments.trial import TrialSpec, run_trial
 from palpate.gp.model import GaussianProcess
@@ -42,3 +44,14 @@ def test_lines_show_the_ratios() -> None:
     assert "x70.0" in line and "x1.11" in line
     h = SpeedResult("help", 0.2, 0.02, "python -c pass", cost=True)
     assert "x10.0" in h.line()
+
+
+@pytest.mark.long
+def test_the_family_line_is_a_cost_against_the_default_table() -> None:
+    from palpate.bench.speed import family_case
+
+    base = SpeedResult("table31-2-workers", 2.0, 4.0, "1 worker(s)")
+    r = family_case(("ils-ucb",), trials=1, seed=0, jobs=1, baseline=base)
+    assert r.case == "table31-ils-ucb" and r.baseline_seconds == 2.0 and r.cost
+    assert "16 trials (1 per cell)" in r.note
+    assert f"x{r.seconds / 2.0:.1f}" in r.line()

@@ -144,6 +144,34 @@ def test_float32_rows_stay_within_their_rounding_of_the_float64_reference() -> N
 
 
 @pytest.mark.parametrize("kernel", ["se", "matern32"])
+def test_float32_rows_updated_in_float32_stay_near_the_float64_rows(kernel: str) -> None:
+    # the in-place float32 update (sgemm, strsm on the stored rows) against the float64
+    # in-place rows, and its running sums against the float64 posterior
+    X, y = _data(90, seed=8)
+    hp = GPHyperparameters(kernel=kernel)
+    a = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds)
+    b = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds, rows_dtype="float32")
+    taken = []
+    inner = b._add_block_in_place
+    b._add_block_in_place = lambda *args: taken.append(inner(*args)) or taken[-1]  # type: ignore[method-assign]
+    for lo in range(0, 90, 10):
+        a.add(X[lo : lo + 10], y[lo : lo + 10])
+        b.add(X[lo : lo + 10], y[lo : lo + 10])
+    assert taken and all(taken)  # every block took the float32 in-place path
+    assert a._V is not None and b._V is not None and b._V.dtype == np.float32
+    assert np.abs(a._V[:90] - b._V[:90]).max() < 2e-5
+    rng = float(np.ptp(y))
+    assert np.abs(a.grid_mean - b.grid_mean).max() < 2e-5 * rng
+    assert np.abs(a.grid_variance - b.grid_variance).max() < 2e-5 * rng**2
+    # a fantasy's candidate rows read from the float32 columns
+    fa, fb = a.fantasy(subset=np.arange(0, 2400, 3)), b.fantasy(subset=np.arange(0, 2400, 3))
+    for j in (4, 40, 400):
+        fa.add_candidate(j)
+        fb.add_candidate(j)
+    assert np.abs(fa.variance - fb.variance).max() < 2e-5 * rng**2
+
+
+@pytest.mark.parametrize("kernel", ["se", "matern32"])
 def test_block_rows_written_in_place_equal_the_chunked_rows(kernel: str) -> None:
     # the in-place dgemm/dtrsm update of a told block against the chunked reference path
     X, y = _data(60, seed=5)

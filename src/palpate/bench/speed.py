@@ -14,6 +14,8 @@ Every line is a ratio measured in the same run:
   floor.
 * ``table31-W-workers``: the whole default Table 3.1 (240 trials) on W worker
   processes, workers started inside the timing, against 1 worker.
+* ``table31-M1+M2``: with ``--family M1 --family M2``, the Table 3.1 of those methods
+  at 10 trials per cell on 2 workers, as a cost against the default table on 2 workers.
 * ``help``: ``palpate --help`` as a new process against ``python -c pass``.
 """
 
@@ -312,6 +314,25 @@ def table_case(*, trials: int = 5, seed: int = 0, workers: tuple[int, ...] = (1,
     return out
 
 
+def family_case(methods: tuple[str, ...], *, trials: int = 10, seed: int = 0, jobs: int = 2,
+                baseline: SpeedResult | None = None) -> SpeedResult:
+    """Table 3.1 of ``methods`` (a family of data-driven methods) at ``trials`` per cell on
+    ``jobs`` workers, as a cost against the default table's line ``baseline`` of the same
+    run (its time on as many workers)."""
+    from threadpoolctl import threadpool_limits
+
+    from palpate.experiments.table31 import run_table31
+
+    t0 = time.perf_counter()
+    with threadpool_limits(1):
+        table = run_table31(trials=trials, seed=seed, jobs=jobs, methods=methods)
+    dt = time.perf_counter() - t0
+    n = sum(len(v) for v in table.errors.values())
+    base_t = baseline.seconds if baseline is not None else math.nan
+    return SpeedResult(f"table31-{'+'.join(methods)}", dt, base_t, f"default table, {jobs} worker(s)", math.nan,
+                       f"{n} trials ({trials} per cell), seed {seed}", cost=True)
+
+
 def help_case(*, repeats: int = 7) -> SpeedResult:
     """``palpate --help`` in a new process against ``python -c pass`` (medians, interleaved)."""
     a, b = [], []
@@ -325,8 +346,11 @@ def help_case(*, repeats: int = 7) -> SpeedResult:
 
 
 def speed_cases(*, methods: tuple[str, ...] = METHODS, seed: int = 0, repeats: int = 5, table_trials: int = 5,
-                table: bool = True, baseline: bool = True) -> Iterator[SpeedResult]:
-    """Every line of ``palpate bench speed``, as it is measured."""
+                table: bool = True, baseline: bool = True, family: tuple[str, ...] = (),
+                family_trials: int = 10) -> Iterator[SpeedResult]:
+    """Every line of ``palpate bench speed``, as it is measured; with ``family``, the
+    table of those methods at ``family_trials`` per cell on 2 workers against the default
+    table on 2 workers (run here when ``table`` is False)."""
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):
@@ -339,8 +363,17 @@ def speed_cases(*, methods: tuple[str, ...] = METHODS, seed: int = 0, repeats: i
                 base = math.nan
         for m in methods:
             yield trial_case(m, seed=seed, repeats=repeats, baseline=base, rates=rates)
+    tables: list[SpeedResult] = []
     if table:
-        yield from table_case(trials=table_trials, seed=seed)
+        for r in table_case(trials=table_trials, seed=seed):
+            tables.append(r)
+            yield r
+    if family:
+        two = [r for r in tables if r.case == "table31-2-workers"]
+        base = two[0] if two else table_case(trials=table_trials, seed=seed, workers=(2,))[0]
+        if not two:
+            yield base
+        yield family_case(family, trials=family_trials, seed=seed, jobs=2, baseline=base)
     yield help_case()
 
 

@@ -101,11 +101,16 @@ def sweep(trials: int, seed: int, as_json: bool, output: Path | None) -> None:
               help="Table 3.1 trials per cell for the whole-table lines (5: the default table, 240 trials).")
 @click.option("--no-table", is_flag=True, help="Skip the whole-table lines (1 and 2 workers).")
 @click.option("--no-baseline", is_flag=True, help="Skip the scikit-learn loop (it takes several seconds).")
+@click.option("--family", "family", multiple=True, metavar="METHOD",
+              help="Also time the Table 3.1 of these methods (repeat) at --family-trials per cell on 2 workers, "
+                   "against the default table on 2 workers.")
+@click.option("--family-trials", default=10, show_default=True, type=click.IntRange(1),
+              help="Trials per cell of the --family table.")
 @seed_option("Seed of the timed trial (an integer >= 0).")
 @json_option("Print the lines as one JSON list instead of text.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None, help=_OUTPUT_HELP)
-def speed(methods: tuple[str, ...], repeats: int, table_trials: int, no_table: bool, no_baseline: bool, seed: int,
-          as_json: bool, output: Path | None) -> None:
+def speed(methods: tuple[str, ...], repeats: int, table_trials: int, no_table: bool, no_baseline: bool,
+          family: tuple[str, ...], family_trials: int, seed: int, as_json: bool, output: Path | None) -> None:
     """One trial of each method against the scikit-learn loop and its own floor; the whole Table 3.1 on 1 and 2 workers; `palpate --help` against `python -c pass`.
 
     The floor is the trial's own grid work (bytes of cached grid rows, kernel entries,
@@ -115,11 +120,11 @@ def speed(methods: tuple[str, ...], repeats: int, table_trials: int, no_table: b
     from palpate.bench.speed import as_dicts, speed_cases
     from palpate.gpas.methods import get_method
 
-    for m in methods:
+    for m in methods + family:
         get_method(m)  # an unknown method is a one-line error before anything runs
     results = []
     for r in speed_cases(methods=methods, seed=seed, repeats=repeats, table_trials=table_trials, table=not no_table,
-                         baseline=not no_baseline):
+                         baseline=not no_baseline, family=family, family_trials=family_trials):
         if not as_json:
             click.echo(r.line())
         results.append(r)
