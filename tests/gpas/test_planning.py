@@ -52,6 +52,12 @@ def test_never_argmax_over_nan():
     assert safe_argmax(np.array([1.0, np.nan, 3.0])) == 2
     with pytest.raises(NumericalFailure):
         safe_argmax(np.array([np.nan, np.nan]))
+    # +inf counts as not finite, masked entries never win, a NaN behind the mask is ignored
+    assert safe_argmax(np.array([1.0, np.inf, 0.5])) == 0
+    assert safe_argmax(np.array([5.0, 2.0, 3.0]), np.array([False, True, True])) == 2
+    assert safe_argmax(np.array([np.nan, 2.0, 3.0]), np.array([False, True, False])) == 1
+    with pytest.raises(NumericalFailure):
+        safe_argmax(np.array([np.nan, 2.0]), np.array([True, False]))
     ws = Workspace(0.02, 0.02, nx=10, ny=10)
     gp = _gp(ws)
 
