@@ -55,3 +55,13 @@ def test_the_family_line_is_a_cost_against_the_default_table() -> None:
     assert r.case == "table31-ils-ucb" and r.baseline_seconds == 2.0 and r.cost
     assert "16 trials (1 per cell)" in r.note
     assert f"x{r.seconds / 2.0:.1f}" in r.line()
+
+
+def test_an_unknown_family_method_is_one_line_before_anything_runs() -> None:
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "palpate", "bench", "speed", "--family", "nope"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2
+    assert p.stderr.strip().count("\n") == 0 and "unknown method 'nope'" in p.stderr
