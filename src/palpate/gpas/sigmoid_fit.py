@@ -25,6 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import expit
 
+from palpate.errors import ConfigError
+
 __all__ = ["SigmoidSolution", "solve_sigmoid"]
 
 F64 = NDArray[np.float64]
@@ -104,7 +106,7 @@ def solve_sigmoid(
     ``[lb, ub]`` (4,); ``d`` (n,) metres, ``y`` (n,) values, ``spread`` the values' range,
     ``x_scale`` (4,) the variables' typical sizes (as scipy's ``x_scale``)."""
     if loss not in LOSSES:
-        raise ValueError(f"solve_sigmoid supports losses {LOSSES}; got {loss!r}")
+        raise ConfigError(f"solve_sigmoid supports losses {LOSSES}; got {loss!r}")
     t = np.minimum(np.maximum(np.asarray(x0, dtype=np.float64), lb), ub)
     r, J = _residual_and_jacobian(t, d, y, spread)
     cost, w1, wh = _loss(r, loss, f_scale)
