@@ -8,6 +8,8 @@ and seed (trial ``t`` of a cell has the table's seed, so ``base`` here is
 ``palpate table31 -m adaptive --seed S`` trial by trial); ``VARIANTS``: names of
 :data:`VARIANTS` separated by ``;``. Prints, per cell, each variant's mean error ± standard
 error and its paired difference against ``base`` with the number of trials it wins.
+``--plateau-solver scipy`` fits the plateau level with scipy's ``least_squares`` (the
+figures of docs/methods.md were measured with it).
 
 The variants change internals of :mod:`palpate.gpas` for the duration of one variant's
 trials (``unittest.mock.patch``), so that the ones not adopted need no configuration
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import math
 import warnings
 from collections.abc import Callable, Iterator
@@ -30,6 +33,7 @@ import numpy as np
 from scipy.special import ndtr
 
 import palpate.gpas.acquisition as acquisition
+import palpate.gpas.levels as levels
 import palpate.gpas.picks as picks
 import palpate.gpas.session as session
 from palpate.errors import NumericalFailure
@@ -192,8 +196,6 @@ def _patched(name: str) -> Iterator[list[str]]:
         if name in ("base", "final-evidence-average"):
             pass
         elif name == "start-from-sample-means":
-            import palpate.gpas.levels as levels
-
             patch(levels.PlateauLevel, "compute", _start_from_sample_means(levels.PlateauLevel.compute))
         elif name == "known":
             overrides = ["level.known=0.5", "level.rule=known"]
@@ -249,6 +251,9 @@ def main() -> None:
     ap.add_argument("variants")
     ap.add_argument("--tumor", action="append", default=None)
     ap.add_argument("--diagnose", action="store_true")
+    ap.add_argument("--plateau-solver", choices=("lm", "scipy"), default="lm",
+                    help="the plateau level's fit: palpate's Levenberg-Marquardt solver (the default) or scipy's "
+                         "least_squares, which the figures of docs/methods.md were measured with")
     a = ap.parse_args()
     from threadpoolctl import threadpool_limits
 
@@ -259,7 +264,8 @@ def main() -> None:
     errors: dict[tuple[str, str, str], list[float]] = {}
     diagnoses: dict[tuple[str, str], list[dict[str, float]]] = {}
     warnings.simplefilter("ignore")
-    with threadpool_limits(1):
+    solver = functools.partial(levels.fit_plateaus, solver=a.plateau_solver)
+    with threadpool_limits(1), mock.patch.object(levels, "fit_plateaus", solver):
         for variant in variants:
             with _patched(variant) as overrides, mock.patch.object(
                     session, "interior_count", _interior_counted(session.interior_count)):
