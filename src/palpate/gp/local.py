@@ -46,7 +46,7 @@ from scipy.linalg import solve_triangular
 
 from palpate.errors import ConfigError, DataError, NumericalFailure
 from palpate.geometry import as_points
-from palpate.gp.model import DEFAULT_MEMORY_BUDGET, GaussianProcess, GPHyperparameters
+from palpate.gp.model import DEFAULT_MEMORY_BUDGET, GaussianProcess, GPHyperparameters, new_targets
 
 __all__ = ["LocalGP", "LocalGPOptions", "LocalFantasy"]
 
@@ -753,12 +753,7 @@ class LocalGP:
         ``DataError`` (changing nothing) on non-finite or mis-sized ``y``.
         """
         n = self._nraw
-        ya = np.asarray(y, dtype=np.float64).reshape(-1)
-        if len(ya) != n:
-            raise DataError(f"set_targets needs one value per told sample ({n}); got {len(ya)}")
-        if not np.all(np.isfinite(ya)):
-            i = int(np.argwhere(~np.isfinite(ya))[0, 0])
-            raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (nothing was replaced)")
+        ya = new_targets(y, n)
         self._rawy[:n] = ya
         for tile in self._tiles:
             k = tile.n

@@ -809,12 +809,7 @@ class GaussianProcess:
         or mis-sized ``y``.
         """
         n = self.n
-        ya = np.asarray(y, dtype=np.float64).reshape(-1)
-        if len(ya) != n:
-            raise DataError(f"set_targets needs one value per told point ({n}); got {len(ya)}")
-        if not np.all(np.isfinite(ya)):
-            i = int(np.argwhere(~np.isfinite(ya))[0, 0])
-            raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (nothing was replaced)")
+        ya = new_targets(y, n)
         if n == 0:
             return self
         self._y[:n] = ya
@@ -1104,6 +1099,18 @@ def _lml(X: F64, y: F64, hp: GPHyperparameters, mean: MeanBasis, origin: F64, sp
         resid = y - H @ beta
     alpha = cho_solve((L, True), resid)
     return float(-0.5 * resid @ alpha - np.log(np.diag(L)).sum() - 0.5 * n * math.log(2 * math.pi))
+
+
+def new_targets(y: ArrayLike, n: int) -> F64:
+    """``y`` as the (n,) float64 values replacing a model's ``n`` told ones; ``DataError``
+    when it has another length or a non-finite entry."""
+    ya = np.asarray(y, dtype=np.float64).reshape(-1)
+    if len(ya) != n:
+        raise DataError(f"set_targets needs one value per told sample ({n}); got {len(ya)}")
+    if not np.all(np.isfinite(ya)):
+        i = int(np.argwhere(~np.isfinite(ya))[0, 0])
+        raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (nothing was replaced)")
+    return ya
 
 
 def _data_points(X: ArrayLike) -> F64:
