@@ -592,9 +592,7 @@ class GaussianProcess:
         self._L[sl, sl] = L22
         self._a[sl] = solve_triangular(L22, yn - L12.T @ self._a[:n], lower=True, check_finite=False)
         self._B[sl] = solve_triangular(L22, H - L12.T @ self._B[:n], lower=True, check_finite=False)
-        if self._V is not None and self._add_block_in_place(n, m, Xn, L12, L22):
-            pass
-        elif self._V is not None:
+        if self._V is not None and not self._add_block_in_place(n, m, Xn, L12, L22):
             assert self.grid is not None
             step = self._grid_chunk(m)
             if self._lattice is not None:
@@ -629,7 +627,7 @@ class GaussianProcess:
         if cells is None:
             return False
         single = self._V.dtype == np.float32
-        gemm, trsm = blas.dgemm, (blas.strsm if single else blas.dtrsm)
+        trsm = blas.strsm if single else blas.dtrsm
         xs, ys = self._lattice
         nx, ny = len(xs), len(ys)
         T2 = self._offsets2(self._V.dtype)
@@ -646,7 +644,7 @@ class GaussianProcess:
             np.matmul(L12.T.astype(np.float32), self._V[:n], out=tmp)
             Vs -= tmp
         elif n:
-            out = gemm(-1.0, self._V[:n].T, np.asfortranarray(L12), beta=1.0, c=Vt, overwrite_c=1)
+            out = blas.dgemm(-1.0, self._V[:n].T, np.asfortranarray(L12), beta=1.0, c=Vt, overwrite_c=1)
             if not np.shares_memory(out, Vt):
                 Vt[:] = out
         out = trsm(1.0, np.asfortranarray(L22, dtype=self._V.dtype), Vt, side=1, lower=1, trans_a=1, overwrite_b=1)
@@ -815,7 +813,7 @@ class GaussianProcess:
         self._y[:n] = ya
         self._a[:n] = solve_triangular(self._L[:n, :n], ya, lower=True, check_finite=False)
         if self._V is not None:
-            self._Va = np.asarray(self._V[:n].T.astype(np.float64, copy=False) @ self._a[:n], dtype=np.float64)
+            self._Va = self._rows_product(self._a[:n])
         self.version += 1
         return self
 

@@ -30,7 +30,7 @@ from shapely.geometry.base import BaseGeometry
 from palpate.errors import ConfigError, DataError
 from palpate.geometry import Workspace, as_points
 from palpate.gpas.boundary import region
-from palpate.gpas.sigmoid_fit import LOSSES, solve_sigmoid
+from palpate.gpas.sigmoid_fit import LOSSES, robust_scale, sigmoid_residual, solve_sigmoid
 
 __all__ = ["PlateauFit", "DegenerateFit", "fit_plateaus", "signed_distance_to_level"]
 
@@ -173,7 +173,7 @@ def fit_plateaus(
     xs = np.array([spread, spread, 1.0, dscale])
 
     def resid(t: F64) -> F64:
-        return (t[0] + (t[1] - t[0]) * expit(math.exp(t[2]) * (d - t[3])) - y) / spread
+        return sigmoid_residual(t, d, y, spread)
 
     def jac(t: F64) -> F64:
         # d resid / d (low, high, log k, d0), (n, 4), analytic: one sigmoid per call
@@ -196,20 +196,14 @@ def fit_plateaus(
     if solver == "lm" and loss in LOSSES:
         first = solve_sigmoid(d, y, spread, x0, lb, ub, xs)
         if first.converged:
-            r = resid(first.x)
-            mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
-            f_scale = max(1.5 * mad, 1e-6)
-            sol = solve_sigmoid(d, y, spread, first.x, lb, ub, xs, loss=loss, f_scale=f_scale)
+            sol = solve_sigmoid(d, y, spread, first.x, lb, ub, xs, loss=loss, f_scale=robust_scale(resid(first.x)))
     if sol is not None and sol.converged:
         res_x, res_jac = sol.x, sol.jac
     else:  # scipy's driver: asked for, another loss, or the few steps did not converge
         try:
             first = least_squares(resid, x0, jac=jac, bounds=(lb, ub), x_scale=xs)
-            r = resid(first.x)
-            mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
-            f_scale = max(1.5 * mad, 1e-6)
-            res = least_squares(resid, first.x, jac=jac, bounds=(lb, ub), loss=loss, f_scale=f_scale,
-                                x_scale=xs)
+            res = least_squares(resid, first.x, jac=jac, bounds=(lb, ub), loss=loss,
+                                f_scale=robust_scale(resid(first.x)), x_scale=xs)
         except (ValueError, FloatingPointError) as exc:  # pragma: no cover - scipy guards most cases
             raise DegenerateFit(f"plateau fit failed: {exc}") from exc
         if not res.success:

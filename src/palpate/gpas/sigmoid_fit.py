@@ -27,7 +27,7 @@ from scipy.special import expit
 
 from palpate.errors import ConfigError
 
-__all__ = ["SigmoidSolution", "solve_sigmoid"]
+__all__ = ["SigmoidSolution", "solve_sigmoid", "sigmoid_residual", "robust_scale"]
 
 F64 = NDArray[np.float64]
 
@@ -70,8 +70,17 @@ def _residual_and_jacobian(t: F64, d: F64, y: F64, spread: float) -> tuple[F64, 
     return r, J
 
 
-def _residual(t: F64, d: F64, y: F64, spread: float) -> F64:
+def sigmoid_residual(t: F64, d: F64, y: F64, spread: float) -> F64:
+    """Residuals (n,) of the sigmoid ``t`` (4,) at distances ``d`` (n,) against ``y``, in
+    units of ``spread``."""
     return np.asarray((t[0] + (t[1] - t[0]) * expit(math.exp(t[2]) * (d - t[3])) - y) / spread)
+
+
+def robust_scale(r: F64) -> float:
+    """``f_scale`` of the robust second stage from the plain fit's residuals ``r``: 1.5
+    times their MAD-based standard deviation (at least 1e-6)."""
+    mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+    return max(1.5 * mad, 1e-6)
 
 
 def _loss(r: F64, loss: str, c: float) -> tuple[float, F64, F64]:
@@ -148,7 +157,7 @@ def solve_sigmoid(
             else:
                 tn[free] -= step * x_scale[free]
             np.minimum(np.maximum(tn, lb, out=tn), ub, out=tn)
-            cn = _loss(_residual(tn, d, y, spread), loss, f_scale)[0]
+            cn = _loss(sigmoid_residual(tn, d, y, spread), loss, f_scale)[0]
             if cn <= cost:  # False for NaN
                 improved = True
                 break
