@@ -222,3 +222,15 @@ def test_candidate_rows_of_a_fantasy_equal_the_solved_rows_and_the_posterior(sub
     s0 = told.grid_variance / told.signal_variance
     want = s0 if idx is None else s0[idx]
     assert np.abs(fant.variance / gp.signal_variance - want).max() < 1e-12
+
+
+def test_rows_dtype_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    ws = Workspace(0.01, 0.01, nx=8, ny=8)
+    monkeypatch.setenv("PALPATE_ROWS_DTYPE", "float32")
+    assert GaussianProcess(grid=ws.grid).rows_dtype == np.float32
+    assert GaussianProcess(grid=ws.grid, rows_dtype="float64").rows_dtype == np.float64  # an explicit choice wins
+    monkeypatch.setenv("PALPATE_ROWS_DTYPE", "half")
+    with pytest.raises(ConfigError, match="PALPATE_ROWS_DTYPE must be 'float64' or 'float32'; got 'half'"):
+        GaussianProcess(grid=ws.grid)
+    monkeypatch.delenv("PALPATE_ROWS_DTYPE")
+    assert GaussianProcess(grid=ws.grid).rows_dtype == np.float64

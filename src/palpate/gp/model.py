@@ -30,6 +30,7 @@ several files.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
@@ -50,8 +51,9 @@ MeanBasis = Literal["zero", "constant", "baseline", "linear"]
 #: Default bound on any (grid points x samples) float64 matrix the GP allocates, bytes.
 DEFAULT_MEMORY_BUDGET = 512 * 2**20
 
-#: Storage of the cached grid rows when a GP is made without ``rows_dtype``.
-DEFAULT_ROWS_DTYPE: Literal["float64", "float32"] = "float64"
+#: Environment variable naming the storage of the cached grid rows of a GP made without
+#: ``rows_dtype`` (``float64`` when unset); worker processes inherit it.
+ROWS_DTYPE_ENV = "PALPATE_ROWS_DTYPE"
 
 
 @dataclass(frozen=True)
@@ -299,13 +301,14 @@ class GaussianProcess:
     rows_dtype:
         Storage of the cached grid rows ``V``: ``"float64"`` (the reference) or
         ``"float32"`` (half the memory and memory traffic); None takes
-        :data:`DEFAULT_ROWS_DTYPE`. With float32, a block of new lattice points (every
-        told batch of a simulated session) is updated in float32 arithmetic (``sgemm``
-        and ``strsm`` on the stored rows) and each block's increments of the running
-        mean and variance sums are added to float64 sums; the other paths (points off
-        the lattice, single rows, fantasies) widen the stored rows to float64 block by
-        block and take each new row's sums before it is rounded. The error is float32
-        rounding (relative 6e-8) propagated through later rows.
+        ``$PALPATE_ROWS_DTYPE`` (:data:`ROWS_DTYPE_ENV`), else float64. With float32, a
+        block of new lattice points (every told batch of a simulated session) is updated
+        in float32 arithmetic (``sgemm`` and ``strsm`` on the stored rows) and each
+        block's increments of the running mean and variance sums are added to float64
+        sums; the other paths (points off the lattice, single rows, fantasies) widen the
+        stored rows to float64 block by block and take each new row's sums before it is
+        rounded. The error is float32 rounding (relative 6e-8) propagated through later
+        rows.
     """
 
     def __init__(
@@ -322,7 +325,10 @@ class GaussianProcess:
         rows_dtype: Literal["float64", "float32"] | None = None,
     ) -> None:
         self.hyper = hyper or GPHyperparameters()
-        rows_dtype = DEFAULT_ROWS_DTYPE if rows_dtype is None else rows_dtype
+        if rows_dtype is None:
+            rows_dtype = os.environ.get(ROWS_DTYPE_ENV) or "float64"  # type: ignore[assignment]
+            if rows_dtype not in ("float64", "float32"):
+                raise ConfigError(f"${ROWS_DTYPE_ENV} must be 'float64' or 'float32'; got {rows_dtype!r}")
         if rows_dtype not in ("float64", "float32"):
             raise ConfigError(f"rows_dtype must be 'float64' or 'float32'; got {rows_dtype!r}")
         self.rows_dtype = np.dtype(rows_dtype)
