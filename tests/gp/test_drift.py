@@ -55,6 +55,8 @@ def test_turning_the_model_off_and_bad_settings() -> None:
         DriftOptions(healthy_level=1.5)
     with pytest.raises(ConfigError, match="healthy_margin"):
         DriftOptions(healthy_margin=-1e-3)
+    with pytest.raises(ConfigError, match="slope must be True, False or 'evidence'; got 'sometimes'"):
+        DriftOptions(slope="sometimes")  # type: ignore[arg-type]
     with pytest.raises(DataError, match="one entry per sample"):
         fit_drift(P, y[:-1], R)
     with pytest.raises(ConfigError, match="ProbeDrift.kind"):
@@ -80,9 +82,19 @@ def test_row_offsets_on_the_rows_that_cross_the_inclusion_are_not_pulled_by_it()
 def test_a_straight_line_per_row_follows_ramps_across_the_inclusion() -> None:
     P, y, R, off = _raster(2, ProbeDrift("ramp", 0.4, seed=2))
     rms = []
-    for slope in (False, True):
+    for slope in (False, True, "evidence"):
         fit = fit_drift(P, y, R, options=DriftOptions(slope=slope))
         assert fit.model == "drift"
+        assert fit.slope is (slope is not False)
         res = fit.baseline - off
         rms.append(float(np.sqrt(np.mean((res - res.mean()) ** 2))))
     assert rms[1] < 0.85 * rms[0]
+    assert fit.slope_gain is not None and fit.slope_gain > 0  # the ramps pay for the line by evidence
+    assert rms[2] < 0.85 * rms[0]
+
+
+def test_the_line_per_row_is_not_kept_without_ramps() -> None:
+    P, y, R, _ = _raster(1, ProbeDrift("row", 0.4, seed=3))
+    fit = fit_drift(P, y, R, options=DriftOptions(models=("none", "drift")))
+    assert fit.model == "drift"
+    assert fit.slope is False and fit.slope_gain is not None and fit.slope_gain < 0

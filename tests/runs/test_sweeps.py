@@ -55,14 +55,14 @@ def test_ten_seeds_of_whole_row_offsets_stay_near_the_sweep_without_drift() -> N
 
 
 @pytest.mark.long
-def test_ten_seeds_of_ramps_stay_near_the_sweep_without_drift_with_a_line_per_row() -> None:
-    _check("ramp", DriftOptions(slope=True))
+def test_ten_seeds_of_ramps_stay_near_the_sweep_without_drift() -> None:
+    """The line per row, kept by its evidence, interpolates a ramp across the inclusion."""
+    _check("ramp")
 
 
 @pytest.mark.long
 @pytest.mark.xfail(reason="the model is chosen on none of the 10 sweeps without drift, but the mean boundary error with "
-                          "drift is 1.99x (partial) and 1.24x (ramp; 0.91x with DriftOptions(slope=True)) that without "
-                          "(seeds 0-9), not within 1.2x; whole-row offsets are at 1.00x", strict=False)
-@pytest.mark.parametrize("kind", ["partial", "ramp"])
-def test_ten_seeds_of_partial_offsets_and_ramps_stay_near_the_sweep_without_drift(kind: str) -> None:
-    _check(kind)
+                          "partial-row offsets is 1.99x that without (seeds 0-9), not within 1.2x; whole-row offsets "
+                          "and ramps are within it", strict=False)
+def test_ten_seeds_of_partial_offsets_stay_near_the_sweep_without_drift() -> None:
+    _check("partial")

@@ -360,7 +360,8 @@ def import_cmd(db: Path, source: str, no_detrend: bool, figure: Path | None, pos
     with _open(db) as store:
         sid = store_recording(store, rec, source=str(path))
     w, h = rec.workspace_extent
-    model = rec.info.get("drift", {}).get("model", "off")
+    drift = rec.info.get("drift", {})
+    model = drift.get("model", "off") + (" with a line per row" if drift.get("slope") else "")
     click.echo(
         f"session {sid}: recording {rec.name}, {len(rec.values)} samples in {rec.info['rows']} rows over "
         f"{w * 1e3:.1f} x {h * 1e3:.1f} mm, {rec.info['outliers']} outliers marked invalid, drift model {model}"

@@ -86,9 +86,11 @@ class DriftOptions:
     ``steps``, a slide whose residual shows a step over a straight line (``step_min_gain``
     times what the line and the step leave unexplained, at least ``step_min_noise``
     times the probe's noise high, ``step_min_bins`` bins on each side) gains one step
-    term (at most one per slide). With ``slope``, the refitted ``"drift"`` baseline also
+    term (at most one per slide). ``slope``: whether the refitted ``"drift"`` baseline also
     carries a straight line per slide (its own variance), which a ramp is interpolated
-    by across the inclusion.
+    by across the inclusion: ``"evidence"`` (the default) keeps the line where the
+    anchored bins' BIC-penalised evidence gains by it (``penalty`` per extra parameter),
+    ``True`` always, ``False`` never.
     """
 
     models: tuple[DriftModel, ...] = DRIFT_MODELS
@@ -104,7 +106,7 @@ class DriftOptions:
     healthy_margin: float = 0.0
     healthy_refit: bool = True
     steps: bool = True
-    slope: bool = False
+    slope: bool | Literal["evidence"] = "evidence"
     step_min_gain: float = 100.0
     step_min_noise: float = 6.0
     step_min_bins: int = 3
@@ -122,6 +124,8 @@ class DriftOptions:
                 "DriftOptions.drift_lengthscale_min must be in (0, drift_lengthscale_max); got "
                 f"{self.drift_lengthscale_min!r}, {self.drift_lengthscale_max!r}"
             )
+        if self.slope not in (True, False, "evidence"):
+            raise ConfigError(f"DriftOptions.slope must be True, False or 'evidence'; got {self.slope!r}")
         if self.max_bins < 10:
             raise ConfigError(f"DriftOptions.max_bins must be >= 10; got {self.max_bins!r}")
         if self.healthy_passes < 0:
@@ -148,7 +152,10 @@ class DriftFit:
     deviations in reading units). ``baseline`` (m,): the chosen model's posterior mean
     baseline at every sample, reading units, zero for ``"none"``. ``n_bins``: binned
     observations the evidence was computed on. ``steps``: the steps inside slides
-    found, ``(slide, path length m)``.
+    found, ``(slide, path length m)``. ``slope``: whether the baseline carries a straight
+    line per slide; ``slope_gain``: the penalised log evidence (nats) the line gained on
+    the anchored bins where ``DriftOptions.slope`` is ``"evidence"`` and ``"drift"`` was
+    chosen (``None`` otherwise).
     """
 
     model: DriftModel
@@ -157,6 +164,8 @@ class DriftFit:
     baseline: F64 = field(repr=False)
     n_bins: int
     steps: tuple[tuple[int, float], ...] = ()
+    slope: bool = False
+    slope_gain: float | None = None
 
     @property
     def lengthscale(self) -> float:
@@ -170,7 +179,7 @@ class DriftFit:
 
     def to_dict(self) -> dict[str, object]:
         return {"model": self.model, "scores": dict(self.scores), "hyper": {k: dict(v) for k, v in self.hyper.items()}, "n_bins": self.n_bins,
-                "steps": [[k, at] for k, at in self.steps]}
+                "steps": [[k, at] for k, at in self.steps], "slope": self.slope, "slope_gain": self.slope_gain}
 
 
 def path_length(points: ArrayLike, slide: ArrayLike) -> F64:
@@ -431,47 +440,71 @@ def fit_drift(
     chosen: DriftModel = max(scores, key=lambda m: scores[m])  # type: ignore[arg-type,return-value]
     baseline = np.zeros(len(v))
     steps: tuple[tuple[int, float], ...] = ()
+    slope, slope_gain = False, None
     if chosen != "none":
-        theta = theta_h = fitted[chosen]
-        names_h = _PARAMS[chosen]
-        if chosen == "drift" and opt.slope:  # the anchored baseline may also run straight along a slide
-            names_h = (*names_h, "slope_std")
-            theta_h = np.concatenate([theta_h, [math.log(init["slope_std"])]])
-        sub = prob
-        keep = np.ones(prob.n, dtype=bool)
+        theta, names_h = fitted[chosen], _PARAMS[chosen]
+        line = (*names_h, "slope_std")
+        theta_line = np.concatenate([theta, [math.log(init["slope_std"])]])
         noise = _bin_noise(v[ok] / scale, r[ok])
-        for _ in range(opt.healthy_passes):
-            bb = _baseline_at(sub, theta_h, chosen, rb, sb)
-            fmap = prob.map_mean(theta, prob.y - bb, noise)
-            lo_m, hi_m = np.quantile(fmap, [0.02, 0.98])
-            new = fmap < lo_m + opt.healthy_level * (hi_m - lo_m)
-            for k in np.unique(rb):
-                mb = rb == k
-                if opt.healthy_margin > 0 and not new[mb].all():
-                    sk = sb[mb]
-                    near = np.abs(sk[:, None] - sk[~new[mb]][None, :]).min(axis=1) <= opt.healthy_margin
-                    new[np.flatnonzero(mb)[near]] = False
-                if new[mb].sum() < max(3, opt.healthy_min_fraction * mb.sum()):
-                    new[mb] = True
-            found: tuple[tuple[int, float], ...] = ()
-            if opt.steps and noise > 0:
-                z = prob.y - fmap
-                found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
-                                    min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
-                found = tuple(st for st in found if all(st[0] != o[0] for o in steps))  # one step per slide
-            if np.array_equal(new, keep) and not found:
-                break
-            keep = new
-            if found:
-                steps = steps + found
-                prob = prob.with_steps(steps)
-            sub = prob.subset(keep)
-            if opt.healthy_refit:
-                res = minimize(sub.nll, theta_h, args=(chosen,), jac=True, method="L-BFGS-B",
-                               bounds=[tuple(np.log(bounds[k])) for k in names_h], options={"maxiter": 80})
-                theta_h = np.asarray(res.x)
+        slope = chosen == "drift" and opt.slope is True  # the anchored baseline may also run straight along a slide
+        anchored = _anchor(prob, theta, theta_line if slope else theta, line if slope else names_h, chosen,
+                           noise, opt, bounds)
+        if chosen == "drift" and opt.slope == "evidence":
+            # the line per slide, kept where it pays for its parameter on the anchored bins
+            sub, theta_h = anchored[1], anchored[2]
+            res = minimize(sub.nll, np.concatenate([theta_h, theta_line[-1:]]), args=(chosen,), jac=True,
+                           method="L-BFGS-B", bounds=[tuple(np.log(bounds[k])) for k in line], options={"maxiter": 80})
+            slope_gain = sub.nll(theta_h, chosen)[0] - float(res.fun) - opt.penalty * math.log(sub.n)
+            if slope_gain > 0:
+                slope = True
+                anchored = _anchor(prob, theta, theta_line, line, chosen, noise, opt, bounds)
+        prob, sub, theta_h, steps = anchored
         baseline = _baseline_at(sub, theta_h, chosen, r, s) * scale
-    return DriftFit(chosen, scores, hyper, baseline, prob.n, steps)
+    return DriftFit(chosen, scores, hyper, baseline, prob.n, steps, slope, slope_gain)
+
+
+def _anchor(prob: _Problem, theta: F64, theta_h: F64, names_h: tuple[str, ...], chosen: str, noise: float,
+            opt: DriftOptions, bounds: dict[str, tuple[float, float]]
+            ) -> tuple[_Problem, _Problem, F64, tuple[tuple[int, float], ...]]:
+    """The healthy anchoring and the steps (see :class:`DriftOptions`): the problem with
+    its steps, the anchored bins, the baseline's refitted log parameters ``names_h``
+    (starting from ``theta_h``; ``theta`` the chosen model's, which the map keeps) and
+    the steps found."""
+    rb, sb = prob.slide, prob.s
+    sub, theta_h = prob, np.asarray(theta_h)
+    keep = np.ones(prob.n, dtype=bool)
+    steps: tuple[tuple[int, float], ...] = ()
+    for _ in range(opt.healthy_passes):
+        bb = _baseline_at(sub, theta_h, chosen, rb, sb)
+        fmap = prob.map_mean(theta, prob.y - bb, noise)
+        lo_m, hi_m = np.quantile(fmap, [0.02, 0.98])
+        new = fmap < lo_m + opt.healthy_level * (hi_m - lo_m)
+        for k in np.unique(rb):
+            mb = rb == k
+            if opt.healthy_margin > 0 and not new[mb].all():
+                sk = sb[mb]
+                near = np.abs(sk[:, None] - sk[~new[mb]][None, :]).min(axis=1) <= opt.healthy_margin
+                new[np.flatnonzero(mb)[near]] = False
+            if new[mb].sum() < max(3, opt.healthy_min_fraction * mb.sum()):
+                new[mb] = True
+        found: tuple[tuple[int, float], ...] = ()
+        if opt.steps and noise > 0:
+            z = prob.y - fmap
+            found = _find_steps(z, noise**2 / prob.w, rb, sb, min_gain=opt.step_min_gain,
+                                min_step=opt.step_min_noise * noise, min_bins=opt.step_min_bins)
+            found = tuple(st for st in found if all(st[0] != o[0] for o in steps))  # one step per slide
+        if np.array_equal(new, keep) and not found:
+            break
+        keep = new
+        if found:
+            steps = steps + found
+            prob = prob.with_steps(steps)
+        sub = prob.subset(keep)
+        if opt.healthy_refit:
+            res = minimize(sub.nll, theta_h, args=(chosen,), jac=True, method="L-BFGS-B",
+                           bounds=[tuple(np.log(bounds[k])) for k in names_h], options={"maxiter": 80})
+            theta_h = np.asarray(res.x)
+    return prob, sub, theta_h, steps
 
 
 def _baseline_at(prob: _Problem, theta: F64, model: str, slide: NDArray[np.intp], s: F64) -> F64:
