@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from palpate.cli.session import session_group
 from palpate.errors import ConfigError, DataError
-from palpate.runs.datasets import DATASETS, Dataset, fetch_dataset, load_dataset
+from palpate.runs.datasets import BASE_URL, DATASETS, Dataset, fetch_dataset, load_dataset
 from palpate.runs.examples import example_path, packaged_dir
 
 
@@ -42,7 +42,9 @@ def server() -> Iterator[str]:
 def test_every_registry_entry_matches_its_shipped_file() -> None:
     import hashlib
 
-    for d in DATASETS.values():
+    shipped = [d for d in DATASETS.values() if d.base_url == BASE_URL]
+    assert len(shipped) == 4
+    for d in shipped:
         f = packaged_dir() / d.filename
         assert hashlib.sha256(f.read_bytes()).hexdigest() == d.sha256, d.name
 

@@ -137,3 +137,51 @@ def test_real_recordings_boundary_moves_less_than_1_mm_when_a_row_is_dropped(nam
         less = rec.without_rows([r])
         moved = full.boundary.hausdorff_distance(map_region(less.stiffness_map(ws), ws, 0.7).boundary)
         assert moved < 1e-3, f"{name}: dropping row {r} moves the boundary by {moved * 1e3:.2f} mm"
+
+
+def _public_sweep(name: str) -> Path:
+    """The registry's public dVRK sweep ``name`` where a user fetched it into
+    ``$PALPATE_DATA_DIR`` (checksum checked); skips otherwise (the tests never download)."""
+    import hashlib
+    import os
+
+    from palpate.runs.datasets import DATASETS
+
+    d = DATASETS[name]
+    folder = os.environ.get("PALPATE_DATA_DIR")
+    p = Path(folder) / d.filename if folder else None
+    if p is None or not p.is_file() or hashlib.sha256(p.read_bytes()).hexdigest() != d.sha256:
+        pytest.skip(f"{name} not fetched into $PALPATE_DATA_DIR (palpate session import dataset:{name} fetches it)")
+    return p
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("k", [
+    *range(1, 3),
+    pytest.param(3, marks=pytest.mark.xfail(reason="a row bright over its first 35 mm (an offset over part of the row) "
+                                                     "joins the region along it: 7.3 cm^2, 0.71 of its convex hull",
+                                              strict=False)),
+    *range(4, 11),
+])
+def test_the_public_dvrk_sweeps_localise_one_compact_tumor(k: int) -> None:
+    from palpate.runs.datasets import load_file
+
+    rec = load_file(_public_sweep(f"dvrk-exp{k}"), "pose-pickle")
+    ws = rec.workspace()
+    region = map_region(rec.stiffness_map(ws), ws, 0.7)
+    polys = [g for g in getattr(region, "geoms", [region]) if g.area > 0.1e-4]
+    assert len(polys) == 1, f"exp{k}: expected one tumor, got {len(polys)} regions"
+    assert polys[0].area / polys[0].convex_hull.area > 0.85  # compact
+
+
+@need_data
+@pytest.mark.parametrize("k", [1, 2, 4])
+def test_the_public_sweeps_hold_the_samples_of_the_shared_csvs(k: int) -> None:
+    from palpate.probe.recording import read_dvrk_sweep
+    from palpate.runs.pose_pickle import read_pose_pickle
+
+    values, positions, rotations, _ = read_pose_pickle(_public_sweep(f"dvrk-exp{k}"))
+    s = read_dvrk_sweep(RECORDINGS / f"exp{k}.csv")  # type: ignore[operator]
+    # the CSVs print 9 significant digits
+    assert np.allclose(values, s.value, rtol=1e-8, atol=0) and np.allclose(positions, s.position_m, rtol=0, atol=1e-10)
+    assert np.allclose(rotations, s.rotation, rtol=0, atol=1e-9)
