@@ -349,7 +349,7 @@ def export_cmd(db: Path, session_id: str, fmt: str, output: Path | None) -> None
 @click.option("--pose-topic", default=None, help="Bags: the tool-tip pose topic (default /PSM1/measured_cp).")
 @click.option("--probe-topic", default=None, help="Bags: the probe reading topic (default /palp/reading).")
 def import_cmd(db: Path, source: str, no_detrend: bool, figure: Path | None, pose_topic: str | None, probe_topic: str | None) -> None:
-    """Import a recorded dVRK sweep (CSV: value,x_m,y_m,z_m,r11..r33; or a ROS 1/2 bag) as a session.
+    """Import a recorded dVRK sweep (CSV: value,x_m,y_m,z_m,r11..r33; a pickled pose list, .p; or a ROS 1/2 bag) as a session.
 
     SOURCE is a file, a shipped example (example:disk, example:horseshoe) or a registry
     dataset (dataset:NAME, fetched once and cached; the [data] extra)."""
