@@ -3,10 +3,7 @@ served here by a local HTTP server on 127.0.0.1 from the shipped example files."
 
 from __future__ import annotations
 
-import functools
-import threading
 from collections.abc import Iterator
-from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
@@ -16,27 +13,19 @@ from palpate.cli.session import session_group
 from palpate.errors import ConfigError, DataError
 from palpate.runs.datasets import BASE_URL, DATASETS, Dataset, fetch_dataset, load_dataset
 from palpate.runs.examples import example_path, packaged_dir
-
-
-class _Quiet(SimpleHTTPRequestHandler):
-    requests: list[str] = []
-
-    def log_message(self, *args: object) -> None:
-        _Quiet.requests.append(self.path)
+from tests.local_http import serving
 
 
 @pytest.fixture
-def server() -> Iterator[str]:
-    handler = functools.partial(_Quiet, directory=str(packaged_dir()))
-    httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    t = threading.Thread(target=httpd.serve_forever, daemon=True)
-    t.start()
-    _Quiet.requests.clear()
-    try:
-        yield f"http://127.0.0.1:{httpd.server_address[1]}/"
-    finally:
-        httpd.shutdown()
-        httpd.server_close()
+def served() -> Iterator[tuple[str, list[str]]]:
+    """The shipped example files on 127.0.0.1: the base URL and the paths requested."""
+    with serving(packaged_dir()) as s:
+        yield s
+
+
+@pytest.fixture
+def server(served: tuple[str, list[str]]) -> str:
+    return served[0]
 
 
 def test_every_registry_entry_matches_its_shipped_file() -> None:
@@ -49,12 +38,14 @@ def test_every_registry_entry_matches_its_shipped_file() -> None:
         assert hashlib.sha256(f.read_bytes()).hexdigest() == d.sha256, d.name
 
 
-def test_fetch_downloads_once_checks_the_checksum_and_serves_from_the_cache(server: str, tmp_path: Path) -> None:
-    p = fetch_dataset("palp-disk", base_url=server, cache=tmp_path)
+def test_fetch_downloads_once_checks_the_checksum_and_serves_from_the_cache(served: tuple[str, list[str]],
+                                                                            tmp_path: Path) -> None:
+    url, requested = served
+    p = fetch_dataset("palp-disk", base_url=url, cache=tmp_path)
     assert p.read_bytes() == example_path("disk").read_bytes()
-    assert _Quiet.requests == ["/disk.csv"]
+    assert requested == ["/disk.csv"]
     again = fetch_dataset("palp-disk", base_url="http://127.0.0.1:9/", cache=tmp_path)  # nothing listens there
-    assert again == p and _Quiet.requests == ["/disk.csv"]
+    assert again == p and requested == ["/disk.csv"]
 
 
 @pytest.mark.long

@@ -4,13 +4,10 @@ from a local HTTP server on 127.0.0.1."""
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 import pickle
-import threading
 from collections.abc import Iterator
-from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +20,7 @@ from palpate.runs.examples import example_path
 from palpate.runs.import_source import import_any
 from palpate.runs.pose_pickle import read_pose_pickle
 from palpate.runs.recordings import import_recording
+from tests.local_http import serving
 
 
 def _py2_pickle(values: np.ndarray, positions: np.ndarray, rotations: np.ndarray) -> bytes:
@@ -62,33 +60,19 @@ def test_a_python_2_pose_pickle_reads_to_the_csvs_samples(example_pickle: tuple[
     assert np.array_equal(a.values, b.values) and np.array_equal(a.uv, b.uv) and a.info["rows"] == b.info["rows"]
 
 
-class _Recorded(SimpleHTTPRequestHandler):
-    paths: list[str] = []
-
-    def log_message(self, *args: object) -> None:
-        _Recorded.paths.append(self.path)
-
-
 @pytest.fixture
-def server(example_pickle: tuple[Path, Path]) -> Iterator[str]:
-    handler = functools.partial(_Recorded, directory=str(example_pickle[1].parent))
-    httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    threading.Thread(target=httpd.serve_forever, daemon=True).start()
-    _Recorded.paths.clear()
-    try:
-        yield f"http://127.0.0.1:{httpd.server_address[1]}/"
-    finally:
-        httpd.shutdown()
-        httpd.server_close()
+def served(example_pickle: tuple[Path, Path]) -> Iterator[tuple[str, list[str]]]:
+    with serving(example_pickle[1].parent) as s:
+        yield s
 
 
-def test_a_registry_pose_pickle_is_fetched_checked_and_converted(server: str, example_pickle: tuple[Path, Path],
-                                                                 tmp_path: Path) -> None:
-    csv, p = example_pickle
+def test_a_registry_pose_pickle_is_fetched_checked_and_converted(served: tuple[str, list[str]],
+                                                                 example_pickle: tuple[Path, Path], tmp_path: Path) -> None:
+    (server, requested), (csv, p) = served, example_pickle
     reg = {"disk-p": Dataset("disk-p", "disk.p", hashlib.sha256(p.read_bytes()).hexdigest(), "the disk example, pickled",
                              format="pose-pickle")}
     rec = load_dataset("disk-p", base_url=server, cache=tmp_path / "cache", datasets=reg, detrend=False)
-    assert _Recorded.paths == ["/disk.p"]
+    assert requested == ["/disk.p"]
     assert np.array_equal(rec.values, import_recording(csv, detrend=False).values)
     bad = {"disk-p": Dataset("disk-p", "disk.p", "0" * 64, "wrong checksum", format="pose-pickle")}
     with pytest.raises(DataError, match="disk-p"):
