@@ -62,7 +62,7 @@ def test_ten_seeds_of_ramps_stay_near_the_sweep_without_drift() -> None:
 
 @pytest.mark.long
 @pytest.mark.xfail(reason="the model is chosen on none of the 10 sweeps without drift, but the mean boundary error with "
-                          "partial-row offsets is 1.99x that without (seeds 0-9), not within 1.2x; whole-row offsets "
+                          "partial-row offsets is 2.19x that without (seeds 0-9), not within 1.2x; whole-row offsets "
                           "and ramps are within it", strict=False)
 def test_ten_seeds_of_partial_offsets_stay_near_the_sweep_without_drift() -> None:
     _check("partial")
