@@ -155,13 +155,18 @@ def _public_sweep(name: str) -> Path:
     return p
 
 
+def _streak(k: int, what: str) -> object:
+    return pytest.param(k, marks=pytest.mark.xfail(reason=what, strict=False))
+
+
 @pytest.mark.long
 @pytest.mark.parametrize("k", [
-    *range(1, 3),
-    pytest.param(3, marks=pytest.mark.xfail(reason="a row bright over its first 35 mm (an offset over part of the row) "
-                                                     "joins the region along it: 7.3 cm^2, 0.71 of its convex hull",
-                                              strict=False)),
-    *range(4, 11),
+    1, 2, 4, 7, 8, 9, 10,
+    _streak(3, "a row bright over its first 35 mm (an offset over part of the row) joins the region along it: "
+               "7.3 cm^2, 0.71 of its convex hull"),
+    _streak(5, "the region is a streak along one row (10.5 x 2.3 mm); no inclusion stands out of the map"),
+    _streak(6, "a row bright over its first 22 mm: the region traces that streak (24.6 x 3.8 mm), not the "
+               "inclusion beside it"),
 ])
 def test_the_public_dvrk_sweeps_localise_one_compact_tumor(k: int) -> None:
     from palpate.runs.datasets import load_file
@@ -172,6 +177,9 @@ def test_the_public_dvrk_sweeps_localise_one_compact_tumor(k: int) -> None:
     polys = [g for g in getattr(region, "geoms", [region]) if g.area > 0.1e-4]
     assert len(polys) == 1, f"exp{k}: expected one tumor, got {len(polys)} regions"
     assert polys[0].area / polys[0].convex_hull.area > 0.85  # compact
+    box = np.asarray(polys[0].minimum_rotated_rectangle.exterior.coords)
+    sides = np.linalg.norm(np.diff(box[:3], axis=0), axis=1)
+    assert sides.max() < 3 * sides.min(), f"exp{k}: the region is a streak ({sides.max() * 1e3:.1f} x {sides.min() * 1e3:.1f} mm)"
 
 
 @need_data
