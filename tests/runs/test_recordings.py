@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from palpate.errors import DataError
-from palpate.runs.maps import map_region
+from palpate.runs.maps import map_region, region_extent, region_parts
 from palpate.runs.recordings import RecordedTissue, flag_outliers, import_recording
 from tests.conftest import RECORDINGS_ENV, dvrk_recordings_dir
 
@@ -173,13 +173,11 @@ def test_the_public_dvrk_sweeps_localise_one_compact_tumor(k: int) -> None:
 
     rec = load_file(_public_sweep(f"dvrk-exp{k}"), "pose-pickle")
     ws = rec.workspace()
-    region = map_region(rec.stiffness_map(ws), ws, 0.7)
-    polys = [g for g in getattr(region, "geoms", [region]) if g.area > 0.1e-4]
+    polys = region_parts(map_region(rec.stiffness_map(ws), ws, 0.7), min_area=0.1e-4)
     assert len(polys) == 1, f"exp{k}: expected one tumor, got {len(polys)} regions"
-    assert polys[0].area / polys[0].convex_hull.area > 0.85  # compact
-    box = np.asarray(polys[0].minimum_rotated_rectangle.exterior.coords)
-    sides = np.linalg.norm(np.diff(box[:3], axis=0), axis=1)
-    assert sides.max() < 3 * sides.min(), f"exp{k}: the region is a streak ({sides.max() * 1e3:.1f} x {sides.min() * 1e3:.1f} mm)"
+    hull, long, short = region_extent(polys[0])
+    assert hull > 0.85  # compact
+    assert long < 3 * short, f"exp{k}: the region is a streak ({long * 1e3:.1f} x {short * 1e3:.1f} mm)"
 
 
 @need_data
@@ -193,3 +191,13 @@ def test_the_public_sweeps_hold_the_samples_of_the_shared_csvs(k: int) -> None:
     # the CSVs print 9 significant digits
     assert np.allclose(values, s.value, rtol=1e-8, atol=0) and np.allclose(positions, s.position_m, rtol=0, atol=1e-10)
     assert np.allclose(rotations, s.rotation, rtol=0, atol=1e-9)
+
+
+def test_region_extent_tells_a_streak_from_a_compact_region() -> None:
+    from shapely.geometry import Polygon, box
+
+    hull, long, short = region_extent(box(0.0, 0.0, 24e-3, 3e-3))  # a streak along a row
+    assert hull == pytest.approx(1.0) and long == pytest.approx(24e-3) and short == pytest.approx(3e-3)
+    ell = Polygon([(0, 0), (10e-3, 0), (10e-3, 2e-3), (2e-3, 2e-3), (2e-3, 10e-3), (0, 10e-3)])
+    hull, long, short = region_extent(ell)
+    assert hull == pytest.approx(36 / 68) and long == pytest.approx(short)

@@ -361,18 +361,26 @@ def import_cmd(db: Path, source: str, no_detrend: bool, figure: Path | None, pos
         sid = store_recording(store, rec, source=str(path))
     w, h = rec.workspace_extent
     drift = rec.info.get("drift", {})
-    model = drift.get("model", "off") + (" with a line per row" if drift.get("slope") else "")
+    model = drift.get("model", "off")
+    if drift.get("steps"):
+        model += f", {len(drift['steps'])} steps inside rows"
+    if drift.get("slope_gain") is not None:
+        model += (f" (a line per row {'kept' if drift['slope'] else 'not kept'}: "
+                  f"{drift['slope_gain']:+.1f} nats)")
     click.echo(
         f"session {sid}: recording {rec.name}, {len(rec.values)} samples in {rec.info['rows']} rows over "
         f"{w * 1e3:.1f} x {h * 1e3:.1f} mm, {rec.info['outliers']} outliers marked invalid, drift model {model}"
     )
-    from palpate.runs.maps import map_region, region_parts
+    from palpate.runs.maps import map_region, region_extent, region_parts
 
     ws = rec.workspace()
     mu = rec.stiffness_map(ws)
     boundary = map_region(mu, ws, 0.7)
-    areas = [g.area * 1e4 for g in region_parts(boundary)]
-    click.echo(f"{len(areas)} region(s) at alpha 0.7: " + (", ".join(f"{a:.3f}" for a in areas) or "none") + " cm^2")
+    parts = []
+    for g in region_parts(boundary):
+        hull, long, short = region_extent(g)
+        parts.append(f"{g.area * 1e4:.3f} cm^2 ({hull:.2f} of its hull, {long * 1e3:.1f} x {short * 1e3:.1f} mm)")
+    click.echo(f"{len(parts)} region(s) at alpha 0.7: " + (", ".join(parts) or "none"))
     if figure is not None:
         from palpate.runs.maps import plot_samples_map
 

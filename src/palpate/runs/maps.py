@@ -51,6 +51,16 @@ def region_parts(region: BaseGeometry, *, min_area: float = 0.0) -> list[BaseGeo
     return sorted(parts, key=lambda g: -g.area)
 
 
+def region_extent(part: BaseGeometry) -> tuple[float, float, float]:
+    """``(fraction of its convex hull, long side m, short side m)`` of one region polygon:
+    how compact it is, and the sides of the smallest rectangle enclosing it (a streak
+    along a row is long and narrow)."""
+    box = np.asarray(part.minimum_rotated_rectangle.exterior.coords)
+    sides = np.linalg.norm(np.diff(box[:3], axis=0), axis=1) if len(box) >= 3 else np.zeros(2)
+    hull = part.convex_hull.area
+    return (float(part.area / hull) if hull > 0 else 0.0, float(sides.max()), float(sides.min()))
+
+
 def plot_samples_map(
     path: str | Path,
     workspace: Workspace,
