@@ -149,7 +149,7 @@ def test_float32_rows_updated_in_float32_stay_near_the_float64_rows(kernel: str)
     # in-place rows, and its running sums against the float64 posterior
     X, y = _data(90, seed=8)
     hp = GPHyperparameters(kernel=kernel)
-    a = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds)
+    a = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds, lazy_columns=False)
     b = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds, rows_dtype="float32")
     taken = []
     inner = b._add_block_in_place
@@ -176,8 +176,8 @@ def test_block_rows_written_in_place_equal_the_chunked_rows(kernel: str) -> None
     # the in-place dgemm/dtrsm update of a told block against the chunked reference path
     X, y = _data(60, seed=5)
     hp = GPHyperparameters(kernel=kernel)
-    fast = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds)
-    ref = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds)
+    fast = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds, lazy_columns=False)
+    ref = GaussianProcess(hp, grid=WS.grid, bounds=WS.bounds, lazy_columns=False)
     ref._add_block_in_place = lambda *args: False  # type: ignore[method-assign]
     for lo, hi in ((0, 5), (5, 15), (15, 35), (35, 60)):
         fast.add(X[lo:hi], y[lo:hi])

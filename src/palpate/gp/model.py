@@ -41,6 +41,7 @@ from scipy.linalg import blas, cho_solve, solve_triangular
 
 from palpate.errors import ConfigError, DataError, GeometryError, NumericalFailure
 from palpate.geometry import as_points
+from palpate.gp.columns import catch_up
 from palpate.gp.kernels import KERNELS, Kernel, lattice_axes, make_kernel, on_lattice
 
 __all__ = ["GPHyperparameters", "GaussianProcess", "Fantasy", "MeanBasis"]
@@ -54,6 +55,10 @@ DEFAULT_MEMORY_BUDGET = 512 * 2**20
 #: Environment variable naming the storage of the cached grid rows of a GP made without
 #: ``rows_dtype`` (``float64`` when unset); worker processes inherit it.
 ROWS_DTYPE_ENV = "PALPATE_ROWS_DTYPE"
+
+#: Environment variable turning lazy grid columns on (``1``) for a GP made without
+#: ``lazy_columns`` (off when unset); worker processes inherit it.
+LAZY_COLUMNS_ENV = "PALPATE_LAZY_COLUMNS"
 
 
 @dataclass(frozen=True)
@@ -125,7 +130,7 @@ def _basis(points: F64, kind: MeanBasis, origin: F64, span: F64) -> F64:
 
 
 #: The arrays that make up a factorisation (what set_hyperparameters keeps per hyper).
-_STATE = ("_X", "_y", "_L", "_a", "_B", "_V", "_Va", "_VB", "_s0")
+_STATE = ("_X", "_y", "_L", "_a", "_B", "_V", "_Va", "_VB", "_s0", "_K", "_valid", "_starts", "_lazy", "_kmax")
 
 
 @dataclass
@@ -309,6 +314,21 @@ class GaussianProcess:
         stored rows to float64 block by block and take each new row's sums before it is
         rounded. The error is float32 rounding (relative 6e-8) propagated through later
         rows.
+    lazy_columns:
+        Bring the grid rows up to date per column, on demand (:mod:`palpate.gp.columns`;
+        float64 rows on a lattice grid only, and while the stored kernel rows also fit
+        ``memory_budget``): a told block stores its kernel rows ``K(X, grid)`` and the
+        rows of ``V`` are computed only for the columns whose exact variance is asked for
+        (:meth:`refresh_columns`, a subset fantasy, :attr:`grid_variance`); the grid mean
+        is ``K(X, grid)^T K^-1 (y - H beta)`` from the stored kernel rows, and
+        :attr:`grid_variance_bound` gives every column's variance over its valid rows, an
+        upper bound of its current variance. False: every told block updates every
+        column (the reference). Both give the same posterior up to rounding. None takes
+        ``$PALPATE_LAZY_COLUMNS`` (:data:`LAZY_COLUMNS_ENV`, ``1`` for on), else off:
+        on Table 3.1 trials (40,000 candidates, batches of 10) the columns an
+        acquisition needs move with the boundary, so each batch brings about a tenth of
+        the grid up to date, most of it from the first row, and the eager update is the
+        faster one (``docs/performance.md``).
     """
 
     def __init__(
@@ -323,6 +343,7 @@ class GaussianProcess:
         bounds: tuple[float, float, float, float] | None = None,
         baseline_quantile: float = 0.1,
         rows_dtype: Literal["float64", "float32"] | None = None,
+        lazy_columns: bool | None = None,
     ) -> None:
         self.hyper = hyper or GPHyperparameters()
         if rows_dtype is None:
@@ -349,6 +370,13 @@ class GaussianProcess:
         self.grid: F64 | None = None if grid is None else as_points(grid, name="grid")
         # A lattice grid (a Workspace's) has its kernel rows built from per-axis terms.
         self._lattice = None if self.grid is None else lattice_axes(self.grid)
+        if lazy_columns is None:
+            flag = os.environ.get(LAZY_COLUMNS_ENV) or "0"
+            if flag not in ("0", "1"):
+                raise ConfigError(f"${LAZY_COLUMNS_ENV} must be '0' or '1'; got {flag!r}")
+            lazy_columns = flag == "1"
+        self.lazy_columns = bool(lazy_columns)
+        self._mean_cache: tuple[int, F64] | None = None
         self._offset_table: tuple[Kernel, F64] | None = None
         self._offset_table2: tuple[F64, F64] | None = None
         self._offset_table2_32: NDArray[np.float32] | None = None
@@ -372,8 +400,10 @@ class GaussianProcess:
         # Room for a Table 3.1 session's 105 samples without a copy of the grid rows (pages
         # of rows not yet written cost nothing), within the memory budget.
         cap = 128
+        self._lazy = (self.lazy_columns and self._lattice is not None and self.rows_dtype == np.float64
+                      and 16 * 16 * self.n_grid <= self.memory_budget)
         if self.grid is not None:
-            cap = max(16, min(cap, self.memory_budget // (self.rows_dtype.itemsize * max(self.n_grid, 1))))
+            cap = max(16, min(cap, self.memory_budget // (self._row_bytes() * max(self.n_grid, 1))))
         self.n = 0
         self._X = np.empty((cap, 2))
         self._y = np.empty(cap)
@@ -382,10 +412,16 @@ class GaussianProcess:
         p = self.p
         self._B = np.empty((cap, p))
         N = self.n_grid
-        self._V = np.empty((cap, N), dtype=self.rows_dtype) if self.grid is not None else None
+        # lazy columns keep V column-major (a grid column's rows contiguous: gathered fast)
+        self._V = None if self.grid is None else self._new_rows(cap)
         self._Va = np.zeros(N)
         self._VB = np.zeros((N, p))
         self._s0 = np.ones(N)
+        # lazy columns: the kernel rows, each column's count of valid rows of V, the blocks
+        self._K = np.empty((cap, N)) if self._lazy else None
+        self._valid = np.zeros(N, dtype=np.intp)
+        self._kmax = np.zeros(N)  # each column's largest kernel value to a told point
+        self._starts: list[int] = []
         self._Hg = _basis(self.grid, self.mean_kind, self._origin, self._span) if self.grid is not None else None
         self.version += 1
 
@@ -441,6 +477,8 @@ class GaussianProcess:
     def _ensure_capacity(self, n_new: int) -> None:
         need = self.n + n_new
         size = self.rows_dtype.itemsize
+        if self._lazy and need * self.n_grid * self._row_bytes() > self.memory_budget:
+            self._to_eager()  # the kernel rows would not fit beside the grid rows
         if self.grid is not None and need * self.n_grid * size > self.memory_budget:
             raise NumericalFailure(
                 f"the exact GP would hold a {need} x {self.n_grid} {self.rows_dtype.name} matrix "
@@ -452,7 +490,7 @@ class GaussianProcess:
             return
         new = max(need, 2 * cap)
         if self.grid is not None:
-            new = max(need, min(new, self.memory_budget // (size * max(self.n_grid, 1))))
+            new = max(need, min(new, self.memory_budget // (self._row_bytes() * max(self.n_grid, 1))))
         n = self.n
         X = np.empty((new, 2))
         X[:n] = self._X[:n]
@@ -466,9 +504,63 @@ class GaussianProcess:
         B[:n] = self._B[:n]
         self._X, self._y, self._L, self._a, self._B = X, y, L, a, B
         if self._V is not None:
-            V = np.empty((new, self.n_grid), dtype=self.rows_dtype)
+            V = self._new_rows(new)
             V[:n] = self._V[:n]
             self._V = V
+        if self._K is not None:
+            K = np.empty((new, self.n_grid))
+            K[:n] = self._K[:n]
+            self._K = K
+
+    def _new_rows(self, cap: int) -> F64:
+        """Uninitialised grid rows (cap, N): row-major, or column-major with lazy columns."""
+        if self._lazy:
+            return np.empty((self.n_grid, cap), dtype=self.rows_dtype).T
+        return np.empty((cap, self.n_grid), dtype=self.rows_dtype)
+
+    def _row_bytes(self) -> int:
+        """Bytes per (sample, grid point) held: the grid rows, and the kernel rows when lazy."""
+        return self.rows_dtype.itemsize + (8 if self._lazy else 0)
+
+    def _to_eager(self) -> None:
+        """Leave lazy columns: every column brought up to date, the running mean sums
+        formed, the kernel rows dropped."""
+        self.refresh_columns()
+        n = self.n
+        if n:
+            self._Va = self._rows_product(self._a[:n])
+            if self.p:
+                self._VB = np.ascontiguousarray(self._rows_product(self._B[:n].T).T)
+        self._lazy = False
+        self._K = None
+        if self._V is not None:
+            self._V = np.ascontiguousarray(self._V)
+
+    @property
+    def columns_deferred(self) -> bool:
+        """Whether the grid rows are brought up to date per column, on demand (lazy columns
+        in use: asked for, float64 rows on a lattice grid, within the memory budget)."""
+        return self._lazy
+
+    def refresh_columns(self, indices: ArrayLike | None = None) -> int:
+        """Bring the grid rows of columns ``indices`` (grid indices, no repeats; all when
+        None) up to date with every told point; returns how many were stale. A no-op
+        without lazy columns."""
+        if not self._lazy or self.n == 0:
+            return 0
+        assert self._V is not None and self._K is not None
+        idx = None if indices is None else np.asarray(indices, dtype=np.intp).reshape(-1)
+        return catch_up(self._V, self._K, self._L, self._s0, self._valid, self._starts, self.n, idx)
+
+    def columns_current(self, indices: ArrayLike | None = None) -> NDArray[np.bool_]:
+        """Whether each grid column ``indices`` (m,) (all (N,) when None) holds every told
+        point's grid row."""
+        if indices is None:
+            return np.ones(self.n_grid, dtype=bool) if not self._lazy else self._valid == self.n
+        idx = np.asarray(indices, dtype=np.intp)
+        if not self._lazy:
+            return np.ones(idx.shape, dtype=bool)
+        return np.asarray(self._valid[idx] == self.n)
 
     def _new_row(
         self,
@@ -553,6 +645,12 @@ class GaussianProcess:
 
     def _add_rows(self, rows: Sequence[_Rows], y: F64) -> None:
         n0 = self.n
+        if self._lazy:
+            self.refresh_columns()  # the rows were made on the whole grid: all columns current
+            assert self._K is not None
+            self._K[n0 : n0 + len(rows)] = self._grid_kernel(np.array([r.x for r in rows]))
+            self._starts.append(n0)
+            self._note_kernel_rows(n0, n0 + len(rows))
         block = self._V is not None and self._V.dtype == np.float64 and all(r.v is not None for r in rows)
         for r, yi in zip(rows, y, strict=True):
             n = self.n
@@ -571,6 +669,8 @@ class GaussianProcess:
         if block:
             assert self._V is not None
             self._grid_absorb(n0, self._V[n0 : self.n])  # the rows as stored: float64, unrounded
+        if self._lazy:
+            self._valid[:] = self.n
 
     def _add_block(self, Xn: F64, yn: F64) -> None:
         n, m = self.n, len(Xn)
@@ -598,7 +698,13 @@ class GaussianProcess:
         self._L[sl, sl] = L22
         self._a[sl] = solve_triangular(L22, yn - L12.T @ self._a[:n], lower=True, check_finite=False)
         self._B[sl] = solve_triangular(L22, H - L12.T @ self._B[:n], lower=True, check_finite=False)
-        if self._V is not None and not self._add_block_in_place(n, m, Xn, L12, L22):
+        if self._lazy and self._store_kernel_rows(n, m, Xn):
+            self.n = n + m
+            return
+        if self._lazy:
+            self.refresh_columns()  # off the lattice: this block updates every column
+            self._starts.append(n)
+        if self._V is not None and not (not self._lazy and self._add_block_in_place(n, m, Xn, L12, L22)):
             assert self.grid is not None
             step = self._grid_chunk(m)
             if self._lattice is not None:
@@ -607,12 +713,40 @@ class GaussianProcess:
             for c0 in range(0, self.n_grid, step):
                 c1 = min(self.n_grid, c0 + step)
                 Kg = self._grid_kernel(Xn, c0, c1)
+                if self._K is not None:
+                    self._K[sl, c0:c1] = Kg
                 if n:
                     Kg -= self._rows_product(L12.T, c0, c1)
                 Vn = solve_triangular(L22, Kg, lower=True, check_finite=False)
                 self._V[sl, c0:c1] = Vn
                 self._grid_absorb(n, Vn, c0, c1)
         self.n = n + m
+        if self._lazy:
+            self._valid[:] = self.n
+            self._note_kernel_rows(n, n + m)
+
+    def _store_kernel_rows(self, n: int, m: int, Xn: F64) -> bool:
+        """Lazy columns: the kernel rows of a block of new lattice points, copied from the
+        offset table into rows n..n+m of the stored kernel rows, and the block recorded
+        (no grid row is computed). False (nothing done) for a point off the lattice."""
+        assert self._K is not None and self._lattice is not None
+        cells = self._lattice_cells(Xn)
+        if cells is None:
+            return False
+        xs, ys = self._lattice
+        nx, ny = len(xs), len(ys)
+        T2 = self._offsets2()
+        for j, (cx, cy) in enumerate(cells):
+            self._K[n + j].reshape(ny, nx)[:] = T2[ny - 1 - cy : 2 * ny - 1 - cy, nx - 1 - cx : 2 * nx - 1 - cx]
+        self._starts.append(n)
+        self._note_kernel_rows(n, n + m)
+        return True
+
+    def _note_kernel_rows(self, i0: int, i1: int) -> None:
+        """Fold stored kernel rows i0..i1 into each column's largest kernel value to a told
+        point (the single-point bound of :attr:`grid_variance_bound`)."""
+        assert self._K is not None
+        np.maximum(self._kmax, np.abs(self._K[i0:i1]).max(axis=0), out=self._kmax)
 
     def _add_block_in_place(self, n: int, m: int, Xn: F64, L12: F64, L22: F64) -> bool:
         """The grid rows of a block of new lattice points, written in place: each point's
@@ -761,6 +895,8 @@ class GaussianProcess:
         block of columns at a time (in cache), so the products accumulate in float64."""
         assert self._V is not None
         c1 = self.n_grid if c1 is None else c1
+        if self._lazy:
+            self.refresh_columns(None if (c0, c1) == (0, self.n_grid) else np.arange(c0, c1))
         Vn = self._V[: self.n, c0:c1]
         if self._V.dtype == np.float64:
             return np.asarray(W @ Vn)
@@ -818,7 +954,7 @@ class GaussianProcess:
             return self
         self._y[:n] = ya
         self._a[:n] = solve_triangular(self._L[:n, :n], ya, lower=True, check_finite=False)
-        if self._V is not None:
+        if self._V is not None and not self._lazy:
             self._Va = self._rows_product(self._a[:n])
         self.version += 1
         return self
@@ -841,7 +977,7 @@ class GaussianProcess:
         self.kernel = hyper.make_kernel()
         back = self._stash.pop(hyper, None)
         self._stash.clear()
-        if self.grid is None or 2 * len(keep["_y"]) * self.n_grid * 8 <= self.memory_budget:  # type: ignore[arg-type]
+        if self.grid is None or 2 * len(keep["_y"]) * self.n_grid * self._row_bytes() <= self.memory_budget:  # type: ignore[arg-type]
             self._stash[old] = keep
         if back is not None:
             n0 = int(back["n"])  # type: ignore[call-overload]
@@ -910,6 +1046,7 @@ class GaussianProcess:
         if n == 0:
             return np.empty((0, self.n_grid)), np.empty(0)
         assert self._V is not None
+        self.refresh_columns()
         W = solve_triangular(self._L[:n, :n], np.asarray(self._V[:n], dtype=np.float64), lower=True, trans="T",
                              check_finite=False)
         _, _, c = self._loo_parts()
@@ -924,10 +1061,28 @@ class GaussianProcess:
         """Posterior mean (N,) on the grid, y units."""
         self._require_grid()
         assert self._Hg is not None
+        if self._lazy:
+            if self._mean_cache is None or self._mean_cache[0] != self.version:
+                self._mean_cache = (self.version, self._kernel_rows_mean())
+            return self._mean_cache[1].copy()
         beta = self.beta()
         if self.p == 0:
             return self._Va.copy()
         return self._Hg @ beta + self._Va - self._VB @ beta
+
+    def _kernel_rows_mean(self) -> F64:
+        """The grid mean from the stored kernel rows: ``H_g beta + K(X, grid)^T w`` with
+        ``w = L^-T (a - B beta) = K^-1 (y - H beta)`` (one matrix-vector product over the
+        (n, N) kernel rows; the same value as ``V^T (a - B beta)``)."""
+        assert self._Hg is not None and self._K is not None
+        n = self.n
+        beta = self.beta()
+        mu = self._Hg @ beta if self.p else np.zeros(self.n_grid)
+        if n:
+            r = self._a[:n] - self._B[:n] @ beta if self.p else self._a[:n]
+            w = solve_triangular(self._L[:n, :n], r, lower=True, trans="T", check_finite=False)
+            mu += w @ self._K[:n]
+        return mu
 
     def grid_trend(self) -> F64:
         """The fitted trend part ``H(grid) beta`` (N,) of the mean."""
@@ -946,7 +1101,24 @@ class GaussianProcess:
     def grid_variance(self) -> F64:
         """Posterior latent variance (N,) on the grid, y units squared (never negative)."""
         self._require_grid()
+        self.refresh_columns()
         return self._s0 * self.signal_variance
+
+    @property
+    def grid_variance_bound(self) -> F64:
+        """An upper bound (N,) of :attr:`grid_variance`, y units squared, that brings no
+        column up to date; equal to it on current columns. Conditioning only shrinks the
+        variance, so the variance given any part of the data bounds it: a stale column
+        takes the smaller of its variance given the told points its grid rows hold and
+        its variance given its nearest told point alone (``1 - k^2 / (1 + r^2)``, ``k``
+        its largest kernel value to a told point)."""
+        self._require_grid()
+        if not self._lazy or self.n == 0:
+            return self._s0 * self.signal_variance
+        single = 1.0 - self._kmax * self._kmax / (1.0 + self.jitter_used)
+        s = np.where(self._valid == self.n, self._s0, np.minimum(self._s0, single))
+        s *= self.signal_variance
+        return s
 
     @property
     def grid_std(self) -> F64:
@@ -964,6 +1136,7 @@ class GaussianProcess:
         G = self.grid[idx]
         C = self.kernel(G, G)
         if self.n:
+            self.refresh_columns(_distinct(idx))
             assert self._V is not None
             Vg = self._V[: self.n, idx].astype(np.float64)
             C -= Vg.T @ Vg
@@ -994,13 +1167,17 @@ class GaussianProcess:
         """Start a variance-only conditioning of the grid, or of grid indices ``subset``."""
         self._require_grid()
         if subset is None:
+            self.refresh_columns()
             return Fantasy(self, self.version, self._s0.copy())
         idx = np.asarray(subset, dtype=np.intp).reshape(-1)
         assert self.grid is not None and self._V is not None
         n = self.n
+        self.refresh_columns(_distinct(idx))
         # the base rows, then room for 16 pending rows below them: one block (Fantasy.add)
         block = np.empty((n + 16, len(idx)))
-        if self._V.dtype == np.float64:
+        if self._lazy:
+            block[:n] = self._V.T[idx, :n].T  # contiguous rows of the column-major storage
+        elif self._V.dtype == np.float64:
             np.take(self._V[:n], idx, axis=1, out=block[:n])
         else:
             block[:n] = self._V[:n, idx]
@@ -1115,6 +1292,13 @@ def new_targets(y: ArrayLike, n: int) -> F64:
         i = int(np.argwhere(~np.isfinite(ya))[0, 0])
         raise DataError(f"y must be finite; y[{i}] = {ya[i]!r} (nothing was replaced)")
     return ya
+
+
+def _distinct(idx: NDArray[np.intp]) -> NDArray[np.intp]:
+    """``idx`` itself when increasing (a batch's candidates are), else its distinct entries."""
+    if len(idx) < 2 or bool(np.all(idx[1:] > idx[:-1])):
+        return idx
+    return np.unique(idx)
 
 
 def _data_points(X: ArrayLike) -> F64:

@@ -36,6 +36,8 @@ __all__ = [
 
 F64 = NDArray[np.float64]
 
+WIDEN = 1.25
+
 
 def safe_argmax(scores: F64, allowed: NDArray[np.bool_] | None = None) -> int:
     """Index of the largest finite score among ``allowed`` entries.
@@ -145,10 +147,10 @@ def _select_pruned(
 ) -> tuple[Batch | None, F64]:
     """Greedy batch over the top-``m`` candidates by their pre-batch score (or None),
     and the pre-batch scores (reused by a retry with a larger ``m``)."""
-    if upper is None:
-        upper = acquisition(mu, gp.grid_std, level=level, scale=scale)
-        upper = np.where(mask & np.isfinite(upper), upper, -np.inf)
-    part = np.argpartition(-upper, m)
+    uppers, parts = _current_bounds(
+        gp, lambda sigma: [acquisition(mu, sigma, level=level, scale=scale)], mask, m,
+        None if upper is None else [upper])
+    upper, part = uppers[0], parts[0]
     # in grid order (the gathers of its grid rows run along memory; ties resolve as on the
     # full grid); the best bound outside it is the partition's pivot, entry m
     top = np.sort(part[:m])
@@ -185,6 +187,64 @@ def _add_candidate(fantasy: VarianceFantasy, gp: GridModel, top: NDArray[np.intp
         fantasy.add(gp.grid[top[i]])  # type: ignore[index]
 
 
+def _current_bounds(
+    gp: GridModel,
+    scores_of: Callable[[F64], list[F64]],
+    mask: NDArray[np.bool_],
+    m: int,
+    given: list[F64] | None,
+) -> tuple[list[F64], list[NDArray[np.intp]]]:
+    """Each kind's pre-batch scores (N,) over the allowed candidates (-inf elsewhere), and
+    their partitions about entry ``m`` (``part[:m]`` the ``m`` best, ``part[m]`` the next).
+
+    ``scores_of(sigma)`` gives every kind's scores for the grid's sigma. With a model
+    whose grid columns are brought up to date on demand (``columns_deferred``, with
+    ``grid_variance_bound``, ``columns_current`` and ``refresh_columns``), sigma starts from the bound of each column's variance (over the
+    rows it holds), so a stale column's score bounds its current one; the columns among
+    the ``m + 1`` best of some kind and the best outside the union of the kinds' ``m``
+    best are brought up to date, and the scores recomputed, until all of them are current.
+    The subset, its pivots and the best bound outside it are then those of the current
+    scores, as without lazy columns; every other entry bounds its current score."""
+    lazy = bool(getattr(gp, "columns_deferred", False))
+
+    def masked(us: list[F64]) -> list[F64]:
+        return [np.where(mask & np.isfinite(u), u, -np.inf) for u in us]
+
+    if given is None:
+        given = masked(scores_of(np.sqrt(gp.grid_variance_bound) if lazy else gp.grid_std))  # type: ignore[attr-defined]
+    rounds = 0
+    while True:
+        parts = [np.argpartition(-u, m) for u in given]
+        if not lazy:
+            return given, parts
+        current = gp.columns_current(None)  # type: ignore[attr-defined]
+        need = np.zeros(len(mask), dtype=bool)
+        for part in parts:
+            need[part[: m + 1]] = True
+        if len(parts) > 1:
+            keep = np.zeros(len(mask), dtype=bool)
+            for part in parts:
+                keep[part[:m]] = True
+            if not keep.all():
+                rest = np.flatnonzero(~keep)
+                for u in given:
+                    need[rest[np.argmax(u[rest])]] = True
+        need &= ~current
+        if not need.any():
+            return given, parts
+        if rounds:
+            # a stale bound that does not hold up drops out, and the next one comes in:
+            # bring a wider leading run up to date each round (a few rounds, not one per run)
+            width = min(len(mask) - 1, int((m + 1) * WIDEN ** rounds))
+            for u in given:
+                need[np.argpartition(-u, width)[:width]] = True
+            need &= ~current
+        rounds += 1
+        stale = np.flatnonzero(need)
+        gp.refresh_columns(stale)  # type: ignore[attr-defined]
+        given = masked(scores_of(np.sqrt(gp.grid_variance_bound)))  # type: ignore[attr-defined]
+
+
 class PrunableScore(Protocol):
     """A per-pick batch score whose every pick's score never decreases when sigma grows
     (``monotone_in_sigma``): ``pick_score(j, sigma, idx)`` scores pick ``j`` (0-based)
@@ -213,15 +273,11 @@ def _select_pruned_picks(
     so ties resolve as in the full computation (the first grid index)."""
     kinds = sorted({score.kind(j) for j in range(size)})
     first = {k: next(j for j in range(size) if score.kind(j) == k) for k in kinds}
-    if uppers is None:
-        sigma0 = gp.grid_std
-        uppers = []
-        for k in kinds:
-            u = score.pick_score(first[k], sigma0)
-            uppers.append(np.where(mask & np.isfinite(u), u, -np.inf))
+    uppers, parts = _current_bounds(gp, lambda sigma: [score.pick_score(first[k], sigma) for k in kinds], mask, m,
+                                    uppers)
     keep = np.zeros(len(mask), dtype=bool)
-    for u in uppers:
-        keep[np.argpartition(-u, m)[:m]] = True
+    for part in parts:
+        keep[part[:m]] = True
     top = np.flatnonzero(keep)
     rest = ~keep
     threshold = {k: float(u[rest].max()) if rest.any() else -np.inf for k, u in zip(kinds, uppers, strict=True)}

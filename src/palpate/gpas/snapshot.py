@@ -47,7 +47,10 @@ class Posterior:
         (N,) grid mean the level and the region are taken from (with a trend model, the
         detrended mean ``mu - (H beta - beta_0)``), measurement units.
     sigma, variance:
-        (N,) latent posterior std and variance on the grid.
+        (N,) latent posterior std and variance on the grid. A snapshot of a model whose
+        grid columns are brought up to date on demand (the exact GP's lazy columns) is
+        made with ``None`` for both and reads them from the model when first asked
+        (:class:`StalePosterior` once the model has been told more before that).
     X:
         (n, 2) told points, metres.
     y:
@@ -86,8 +89,13 @@ class Posterior:
     def __post_init__(self) -> None:
         N = self.workspace.nx * self.workspace.ny
         object.__setattr__(self, "mean", _frozen(self.mean, (N,), "mean"))
-        object.__setattr__(self, "sigma", _frozen(self.sigma, (N,), "sigma"))
-        object.__setattr__(self, "variance", _frozen(self.variance, (N,), "variance"))
+        if self.sigma is None and self.variance is None and self._model is not None:
+            # deferred: read from the model by __getattr__ when first asked
+            object.__delattr__(self, "sigma")
+            object.__delattr__(self, "variance")
+        else:
+            object.__setattr__(self, "sigma", _frozen(self.sigma, (N,), "sigma"))
+            object.__setattr__(self, "variance", _frozen(self.variance, (N,), "variance"))
         X = np.array(self.X, dtype=np.float64).reshape(-1, 2)
         X.setflags(write=False)
         object.__setattr__(self, "X", X)
@@ -96,6 +104,20 @@ class Posterior:
         object.__setattr__(self, "values", _frozen(self.values, (n,), "values"))
         if not isinstance(self.version, int):
             raise DataError(f"Posterior.version must be an integer; got {self.version!r}")
+
+    def __getattr__(self, name: str) -> Any:
+        # only called for a deferred sigma or variance (every other attribute is set)
+        if name not in ("sigma", "variance") or "_model" not in self.__dict__:
+            raise AttributeError(name)
+        model = self.__dict__["_model"]
+        if model.version != self.version:
+            raise StalePosterior(f"the posterior of version {self.version} is stale (the model is at "
+                                 f"{model.version}) and its {name} was not read before")
+        N = self.workspace.nx * self.workspace.ny
+        var = _frozen(model.grid_variance, (N,), "variance")
+        object.__setattr__(self, "variance", var)
+        object.__setattr__(self, "sigma", _frozen(np.sqrt(var), (N,), "sigma"))
+        return self.__dict__[name]
 
     @property
     def n(self) -> int:
@@ -150,7 +172,10 @@ class Posterior:
         if not isinstance(hyper, GPHyperparameters):
             hyper = GPHyperparameters()
         basis: Any = getattr(model, "mean_kind", "zero")
-        return cls(mean=mu, sigma=model.grid_std, variance=model.grid_variance, X=X, y=y, values=values,
+        deferred = bool(getattr(model, "columns_deferred", False))
+        sigma = None if deferred else model.grid_std
+        variance = None if deferred else model.grid_variance
+        return cls(mean=mu, sigma=sigma, variance=variance, X=X, y=y, values=values,  # type: ignore[arg-type]
                    workspace=workspace, version=int(model.version), hyper=hyper, mean_basis=basis, trend=trend,
                    exact=exact, _model=model)
 
