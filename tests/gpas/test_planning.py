@@ -152,3 +152,36 @@ def test_pruned_batch_score_equals_the_full_greedy_batch(acq_name: str, k_in: in
                           pruned_candidates=60)
     assert full.fantasy is not None and pruned.fantasy is None
     assert np.array_equal(full.indices, pruned.indices)
+
+
+def _trial_points(method: str, lazy: bool, monkeypatch: pytest.MonkeyPatch, nx: int) -> tuple[np.ndarray, float]:
+    from palpate.experiments.trial import TrialSpec, simulate
+    from palpate.geometry import thesis_workspace
+    from palpate.gp.model import LAZY_COLUMNS_ENV
+
+    monkeypatch.setenv(LAZY_COLUMNS_ENV, "1" if lazy else "0")
+    base = thesis_workspace()
+    ws = Workspace(base.width, base.height, base.origin, nx, nx)
+    sim = simulate(TrialSpec.for_method(method, tumor="horseshoe", noise=0.01, seed=1), workspace=ws)
+    gp = sim.session.gp
+    assert bool(getattr(gp, "columns_deferred", False)) == lazy
+    return np.array(gp.X), float(sim.session.metrics(sim.truth).error_percent)
+
+
+@pytest.mark.parametrize("method", ["ils-ucb", "evr", "ucb"])
+def test_sessions_with_lazy_grid_columns_pick_what_the_eager_gp_picks(method: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # a whole session, bounds and up-to-date candidates against every column updated
+    lazy_pts, lazy_err = _trial_points(method, True, monkeypatch, 50)
+    eager_pts, eager_err = _trial_points(method, False, monkeypatch, 50)
+    assert np.array_equal(lazy_pts, eager_pts)
+    assert abs(lazy_err - eager_err) < 1e-9
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("method", ["ils-ucb", "evr", "ucb", "plateau", "adaptive"])
+def test_table_sessions_with_lazy_grid_columns_pick_what_the_eager_gp_picks(method: str,
+                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    lazy_pts, lazy_err = _trial_points(method, True, monkeypatch, 200)
+    eager_pts, eager_err = _trial_points(method, False, monkeypatch, 200)
+    assert np.array_equal(lazy_pts, eager_pts)
+    assert abs(lazy_err - eager_err) < 1e-9
