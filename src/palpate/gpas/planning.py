@@ -36,7 +36,8 @@ __all__ = [
 
 F64 = NDArray[np.float64]
 
-WIDEN = 1.25
+#: Growth per round of the leading run of candidates a lazy model brings up to date.
+WIDEN = 1.5
 
 
 def safe_argmax(scores: F64, allowed: NDArray[np.bool_] | None = None) -> int:
@@ -232,13 +233,12 @@ def _current_bounds(
         need &= ~current
         if not need.any():
             return given, parts
-        if rounds:
-            # a stale bound that does not hold up drops out, and the next one comes in:
-            # bring a wider leading run up to date each round (a few rounds, not one per run)
-            width = min(len(mask) - 1, int((m + 1) * WIDEN ** rounds))
-            for u in given:
-                need[np.argpartition(-u, width)[:width]] = True
-            need &= ~current
+        # a stale bound that does not hold up drops out and the next one comes in: bring a
+        # leading run wider than m + 1 up to date, wider each round (a few rounds in all)
+        width = min(len(mask) - 1, int((m + 1) * WIDEN ** (rounds + 1)))
+        for u in given:
+            need[np.argpartition(-u, width)[:width]] = True
+        need &= ~current
         rounds += 1
         stale = np.flatnonzero(need)
         gp.refresh_columns(stale)  # type: ignore[attr-defined]
