@@ -58,8 +58,10 @@ def catch_up(
         return 0
     counts = valid[stale]
     lo = int(counts.min())
-    if len(stale) == N and int(counts.max()) == lo:
-        _replay_all(V, K, L, s0, starts, lo, n)
+    if 2 * len(stale) >= N:
+        # most of the grid: every column on V's own memory from the oldest count (a column
+        # further along gets its rows recomputed by the same operations, its sums untouched)
+        _replay_all(V, K, L, s0, starts, lo, n, None if len(stale) == N and int(counts.max()) == lo else valid)
     else:
         order = np.argsort(counts, kind="stable")
         stale, counts = stale[order], counts[order]
@@ -78,9 +80,11 @@ def _blocks(starts: list[int], k: int, n: int) -> list[tuple[int, int]]:
     return [(a, b) for a, b in zip(starts[i:], ends, strict=True) if a < n]
 
 
-def _replay_all(V: F64, K: F64, L: F64, s0: F64, starts: list[int], k: int, n: int) -> None:
+def _replay_all(V: F64, K: F64, L: F64, s0: F64, starts: list[int], k: int, n: int,
+                valid: NDArray[np.intp] | None = None) -> None:
     """Every column from ``k`` valid rows to ``n``, on ``V``'s own memory (column-major:
-    ``V.T`` (N, cap) row-major), one ``dgemm`` and one ``dtrsm`` per block."""
+    ``V.T`` (N, cap) row-major), one ``dgemm`` and one ``dtrsm`` per block; with ``valid``
+    (N,), a block's squares are taken off ``s0`` only for the columns that missed it."""
     Vt = V.T
     for n0, n1 in _blocks(starts, k, n):
         B = np.array(K[n0:n1].T, order="F")  # (N, m), a copy
@@ -88,7 +92,10 @@ def _replay_all(V: F64, K: F64, L: F64, s0: F64, starts: list[int], k: int, n: i
             B -= Vt[:, :n0] @ L[n0:n1, :n0].T
         B = blas.dtrsm(1.0, np.asfortranarray(L[n0:n1, n0:n1]), B, side=1, lower=1, trans_a=1, overwrite_b=1)
         Vt[:, n0:n1] = B
-        s0 -= np.einsum("ij,ij->i", B, B)
+        sq = np.einsum("ij,ij->i", B, B)
+        if valid is not None:
+            sq[valid > n0] = 0.0
+        s0 -= sq
         np.maximum(s0, 0.0, out=s0)
 
 
