@@ -185,3 +185,36 @@ def test_table_sessions_with_lazy_grid_columns_pick_what_the_eager_gp_picks(meth
     eager_pts, eager_err = _trial_points(method, False, monkeypatch, 200)
     assert np.array_equal(lazy_pts, eager_pts)
     assert abs(lazy_err - eager_err) < 1e-9
+
+
+@pytest.mark.parametrize(("acq_name", "k_in"), [("ils-ucb", 0), ("ucb", 0), ("misclassification", 0), ("ils-ucb", 3)])
+def test_pruned_batches_of_a_lazy_gp_equal_the_eager_batches(acq_name: str, k_in: int) -> None:
+    # stale columns scored by their bound, the pruned candidates brought up to date
+    from palpate.gpas.acquisition import make_acquisition
+    from palpate.gpas.picks import batch_score
+
+    ws = Workspace(0.03, 0.02, nx=90, ny=60)
+    rng = np.random.default_rng(7)
+    lazy = GaussianProcess(GPHyperparameters(), grid=ws.grid, lazy_columns=True)
+    eager = GaussianProcess(GPHyperparameters(), grid=ws.grid, lazy_columns=False)
+    acq = make_acquisition(acq_name)
+    allowed = np.ones(ws.nx * ws.ny, dtype=bool)
+    stale_left = False
+    for _ in range(4):
+        if eager.n == 0:
+            idx = rng.choice(len(ws.grid), 6, replace=False)
+        else:
+            mean = eager.grid_mean
+            h = float(np.quantile(mean, 0.7))
+            fns = [batch_score(acq, gp.grid_mean, gp.scale, h, k_in) if k_in else None for gp in (lazy, eager)]
+            a = select_batch(lazy, acq, h, 8, allowed=allowed, score_fn=fns[0], pruned_candidates=200)
+            b = select_batch(eager, acq, h, 8, allowed=allowed, score_fn=fns[1], pruned_candidates=200)
+            assert np.array_equal(a.indices, b.indices)
+            stale_left |= not lazy.columns_current().all()
+            idx = b.indices
+        allowed[idx] = False
+        X = np.asarray(ws.grid[idx])
+        y = (np.hypot(X[:, 0] - 0.015, X[:, 1] - 0.01) < 0.005).astype(float) + rng.normal(0, 0.01, len(X))
+        lazy.add(X, y)
+        eager.add(X, y)
+    assert stale_left  # the batches ran on bounds, not on a refreshed grid
