@@ -14,6 +14,7 @@ from palpate.gp.model import GaussianProcess, GPHyperparameters
 from palpate.gpas import Session
 from palpate.gpas.config import CoverageConfig, SessionConfig, apply_overrides
 from palpate.gpas.coverage import (
+    clear_centres,
     hidden_tumor_map,
     hidden_tumor_probability,
     region_summary,
@@ -58,6 +59,25 @@ def test_unexplored_tissue_has_the_prior_probability() -> None:
     # near the stiff sample the mean is raised: the maximum is at least the prior's
     assert hidden_tumor_probability(gp.grid_mean, gp.grid_std, SMALL, h, radius=3e-3) >= prior - 1e-9
     assert ok[far].all()
+
+
+def test_clear_centres_are_those_whose_disk_misses_the_region() -> None:
+    """The eligible centres a batch keeps are the map's own, and a centre is eligible
+    exactly when no point of the estimated region lies in its footprint."""
+    rng = np.random.default_rng(1)
+    X = np.column_stack([rng.uniform(0, 0.05, 12), rng.uniform(0, 0.025, 12)])
+    y = (np.hypot(X[:, 0] - 0.02, X[:, 1] - 0.012) < 4e-3).astype(float)
+    gp = _gp(SMALL, X, y)
+    mu, sd = gp.grid_mean, gp.grid_std
+    q, ok = hidden_tumor_map(mu, sd, SMALL, 0.3, radius=3e-3)
+    kept = clear_centres(mu, SMALL, 0.3, radius=3e-3)
+    q2, ok2 = hidden_tumor_map(mu, 0.5 * sd, SMALL, 0.3, radius=3e-3, eligible=kept)
+    assert np.array_equal(ok, kept) and ok2 is kept and (~kept).any() and kept.any()
+    q3, _ = hidden_tumor_map(mu, 0.5 * sd, SMALL, 0.3, radius=3e-3)
+    assert np.array_equal(q2, q3)
+    inside = (mu > 0.3).reshape(SMALL.ny, SMALL.nx)
+    iy, ix = np.divmod(np.flatnonzero(~kept)[0], SMALL.nx)  # an ineligible centre touches the region
+    assert inside[max(0, iy - 20): iy + 21, max(0, ix - 20): ix + 21].any()
 
 
 def test_coverage_probability_shrinks_where_you_sample() -> None:

@@ -262,7 +262,7 @@ class Fantasy:
             if m:
                 kg -= lrow[n:] @ self._V[:m]
         else:
-            kg = gp._subset_kernel(p, self._grid, self.subset)  # type: ignore[arg-type]
+            kg = gp._subset_kernel(p, self._grid, self.subset, j)  # type: ignore[arg-type]
             if block is not None:
                 kg -= lrow @ block[: n + m]
             else:
@@ -705,14 +705,20 @@ class GaussianProcess:
                 return on_lattice(self.kernel, A, xs, ys[c0 // nx : c1 // nx])
         return self.kernel(A, self.grid[c0:c1])
 
-    def _subset_kernel(self, x: F64, pts: F64, idx: NDArray[np.intp] | None) -> F64:
+    def _subset_kernel(self, x: F64, pts: F64, idx: NDArray[np.intp] | None, j: int | None = None) -> F64:
         """``kernel(x, pts)[0]`` (M,) for grid points ``pts = grid[idx]`` (gathered from the
         offset table when ``x`` is a lattice point; the subset's lattice cells are kept
-        while the same ``idx`` array comes back, as it does for every pick of a batch)."""
+        while the same ``idx`` array comes back, as it does for every pick of a batch).
+        ``j``: where ``x`` is the subset's own point ``grid[idx[j]]``, which names its
+        lattice cell without a search."""
         if idx is not None and self._lattice is not None:
-            cell = self._cell_of(x)
+            nx, ny = len(self._lattice[0]), len(self._lattice[1])
+            if j is not None:
+                g = int(idx[j])
+                cell: tuple[int, int] | None = (g % nx, g // nx)
+            else:
+                cell = self._cell_of(x)
             if cell is not None:
-                nx, ny = len(self._lattice[0]), len(self._lattice[1])
                 if self._subset_cells is None or self._subset_cells[0] is not idx:
                     # flat positions in the mirrored table of offset (0, 0) from each point
                     self._subset_cells = (idx, (idx // nx + ny - 1) * (2 * nx - 1) + idx % nx + nx - 1)
@@ -1001,7 +1007,8 @@ class GaussianProcess:
         # the base rows, then room for 16 pending rows below them: one block (Fantasy.add)
         block = np.empty((n + 16, len(idx)))
         if self._V.dtype == np.float64:
-            np.take(self._V[:n], idx, axis=1, out=block[:n])
+            # mode clip: the indices are the grid's own, and numpy buffers a checked take into out
+            np.take(self._V[:n], idx, axis=1, out=block[:n], mode="clip")
         else:
             block[:n] = self._V[:n, idx]
         return Fantasy(

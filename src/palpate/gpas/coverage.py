@@ -47,6 +47,7 @@ from palpate.gpas.planning import Batch, safe_argmax
 __all__ = [
     "square_half_cells",
     "footprint_half_cells",
+    "clear_centres",
     "hidden_tumor_map",
     "hidden_tumor_probability",
     "coverage_score",
@@ -85,13 +86,28 @@ def footprint_half_cells(workspace: Workspace, radius: float) -> tuple[tuple[int
     return tuple(out)
 
 
+def clear_centres(mean: F64, workspace: Workspace, level: float, *, radius: float) -> NDArray[np.bool_]:
+    """Whether each grid point's disk footprint (the rectangles of
+    :func:`footprint_half_cells`) lies clear of the estimated region ``{mean > level}``,
+    (N,); ``mean`` (N,) in measurement units. It depends on the mean and the level only,
+    so a batch's picks share it."""
+    above = np.asarray(mean, dtype=np.float64).reshape(workspace.ny, workspace.nx) > level
+    touched = np.zeros(above.shape, dtype=bool)
+    for kx, ky in footprint_half_cells(workspace, radius):
+        touched |= maximum_filter(above, size=(2 * ky + 1, 2 * kx + 1), mode="nearest")
+    return ~touched.reshape(-1)
+
+
 def hidden_tumor_map(mean: F64, sigma: F64, workspace: Workspace, level: float, *, radius: float,
-                     level_std: float = 0.0) -> tuple[F64, NDArray[np.bool_]]:
+                     level_std: float = 0.0, eligible: NDArray[np.bool_] | None = None
+                     ) -> tuple[F64, NDArray[np.bool_]]:
     """``(q, eligible)``, each (N,): the bound ``q(c)`` on the probability of a stiff disk
     of ``radius`` metres centred at each grid point, and whether that centre's square lies
     clear of the estimated region ``{mean > level}``.
 
-    ``mean``, ``sigma`` (N,) in measurement units, ``level_std`` the level's standard error.
+    ``mean``, ``sigma`` (N,) in measurement units, ``level_std`` the level's standard error;
+    ``eligible``: :func:`clear_centres` of the same mean, level and radius where the
+    caller kept it (computed here otherwise).
     """
     nx, ny = workspace.nx, workspace.ny
     m = np.asarray(mean, dtype=np.float64).reshape(ny, nx)
@@ -100,14 +116,12 @@ def hidden_tumor_map(mean: F64, sigma: F64, workspace: Workspace, level: float, 
         t = (m - level) / s
     t = np.where(np.isnan(t), 0.0, t)
     p = ndtr(t)
-    above = m > level
     q = np.ones_like(p)
-    touched = np.zeros(above.shape, dtype=bool)
     for kx, ky in footprint_half_cells(workspace, radius):
-        size = (2 * ky + 1, 2 * kx + 1)
-        q = np.minimum(q, minimum_filter(p, size=size, mode="nearest"))
-        touched |= maximum_filter(above, size=size, mode="nearest")
-    return q.reshape(-1), ~touched.reshape(-1)
+        q = np.minimum(q, minimum_filter(p, size=(2 * ky + 1, 2 * kx + 1), mode="nearest"))
+    if eligible is None:
+        eligible = clear_centres(mean, workspace, level, radius=radius)
+    return q.reshape(-1), eligible
 
 
 def hidden_tumor_probability(mean: F64, sigma: F64, workspace: Workspace, level: float, *, radius: float,
@@ -126,10 +140,11 @@ def coverage_score(base: Callable[[F64, F64], F64], mean: F64, workspace: Worksp
     ``q`` on the eligible centres (the centre of the most probable hidden disk wins); then
     ``base(mu, sigma)``. ``mean`` (N,) is the level mean the region is taken from."""
     used = [0]
+    clear = clear_centres(mean, workspace, level, radius=radius)
 
     def score(mu: F64, sigma: F64) -> F64:
         if used[0] < per_batch:
-            q, ok = hidden_tumor_map(mean, sigma, workspace, level, radius=radius, level_std=level_std)
+            q, ok = hidden_tumor_map(mean, sigma, workspace, level, radius=radius, level_std=level_std, eligible=clear)
             if ok.any() and float(q[ok].max()) > bound:
                 used[0] += 1
                 return np.where(ok, q, -1.0)
@@ -148,10 +163,12 @@ def coverage_batch(gp: GridModel, mean: F64, workspace: Workspace, level: float,
         raise ConfigError("coverage_batch needs a GP with a candidate grid")
     fantasy = gp.fantasy()
     mask = allowed.copy()
+    clear = clear_centres(mean, workspace, level, radius=radius)
     chosen: list[int] = []
     for _ in range(size):
-        q, ok = hidden_tumor_map(mean, np.sqrt(fantasy.variance), workspace, level, radius=radius, level_std=level_std)
-        ok &= mask
+        q, ok = hidden_tumor_map(mean, np.sqrt(fantasy.variance), workspace, level, radius=radius, level_std=level_std,
+                                 eligible=clear)
+        ok = ok & mask
         if not ok.any() or float(q[ok].max()) <= bound:
             break
         i = safe_argmax(np.where(ok, q, -np.inf))
