@@ -7,7 +7,8 @@ cProfile with a CPU-time clock (so other load on the cores inflates it less than
 time) and attributes the time to the stages of a session: grid updates (the told
 batch's rows), acquisitions and fantasies (the batch rule), contouring and distances,
 level fits, kernel selection, tours, posterior snapshots, the final metrics, the
-simulated tissue. ``--plain`` runs the trials without cProfile, for a sampling profiler:
+simulated tissue. ``--plain`` runs the trials without cProfile and prints their median CPU
+time (for comparing two versions, and for a sampling profiler):
 
     py-spy record -r 500 -f raw -o trial.txt -- python benchmarks/profile_trial.py --method plateau --plain
 """
@@ -79,12 +80,20 @@ def main() -> int:
     ap.add_argument("--method", default="ils-ucb")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--plain", action="store_true", help="run the trials without cProfile (for py-spy)")
+    ap.add_argument("--plain", action="store_true",
+                    help="run the trials without cProfile and print their median CPU time (also for py-spy)")
     args = ap.parse_args()
     if args.plain:
         spec = TrialSpec.for_method(args.method, tumor="horseshoe", noise=0.01, seed=args.seed)
+        run_trial(spec)  # imports and first-call set-up outside the timing
+        cpu = []
         for _ in range(args.repeats):
+            t0 = time.process_time()
             run_trial(spec)
+            cpu.append(time.process_time() - t0)
+        cpu.sort()
+        print(f"{args.method}: {cpu[len(cpu) // 2] * 1e3:.1f} ms CPU per trial without a profiler "
+              f"(median of {args.repeats}, fastest {cpu[0] * 1e3:.1f} ms, seed {args.seed})")
         return 0
     total, parts = breakdown(args.method, args.repeats, args.seed)
     print(f"{args.method}: {total * 1e3:.1f} ms CPU per trial under cProfile (mean of {args.repeats}, seed {args.seed})")
