@@ -15,6 +15,7 @@ from palpate.gpas import Session
 from palpate.gpas.config import CoverageConfig, SessionConfig, apply_overrides
 from palpate.gpas.coverage import (
     clear_centres,
+    footprint_half_cells,
     hidden_tumor_map,
     hidden_tumor_probability,
     region_summary,
@@ -75,9 +76,13 @@ def test_clear_centres_are_those_whose_disk_misses_the_region() -> None:
     assert np.array_equal(ok, kept) and ok2 is kept and (~kept).any() and kept.any()
     q3, _ = hidden_tumor_map(mu, 0.5 * sd, SMALL, 0.3, radius=3e-3)
     assert np.array_equal(q2, q3)
+    # the definition, centre by centre: some rectangle of the footprint (clipped at the
+    # workspace's edges) holds a point of the region
     inside = (mu > 0.3).reshape(SMALL.ny, SMALL.nx)
-    iy, ix = np.divmod(np.flatnonzero(~kept)[0], SMALL.nx)  # an ineligible centre touches the region
-    assert inside[max(0, iy - 20): iy + 21, max(0, ix - 20): ix + 21].any()
+    rects = footprint_half_cells(SMALL, 3e-3)
+    touched = np.array([[any(inside[max(0, iy - ky): iy + ky + 1, max(0, ix - kx): ix + kx + 1].any() for kx, ky in rects)
+                         for ix in range(SMALL.nx)] for iy in range(SMALL.ny)])
+    assert np.array_equal(kept, ~touched.reshape(-1))
 
 
 def test_coverage_probability_shrinks_where_you_sample() -> None:
