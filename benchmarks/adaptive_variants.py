@@ -140,6 +140,85 @@ def _start_from_sample_means(orig: Callable[..., Any]) -> Callable[..., Any]:
 INTERIOR: list[int] = []
 
 
+def _timse_batches(orig: Callable[..., Any], near: float, bands: int = 2000, candidates: int = 500) -> Callable[..., Any]:
+    """Boundary picks by targeted IMSE (Picheny et al., "Adaptive designs of experiments for
+    accurate approximation of a target region", J. Mech. Des. 2010) instead of the
+    misclassification probability: each pick maximises ``sum_g w_g c(g, x)^2 / (s^2(x) +
+    s_n^2)``, the variance its noisy measurement removes at the grid points ``g`` near the
+    level, weighted by the level's density there ``w_g = phi((mu_g - h) / s_g) / s_g``, with
+    variance-only updates between picks. ``g`` and ``x`` are limited to the grid points
+    within ``near`` m of the current contour (without that limit the unexplored tissue,
+    one prior sigma from the level, draws every pick), the ``bands`` largest ``w_g s_g^2``
+    and the ``candidates`` largest ``phi((mu - h) / 2 s) s``. A batch's interior picks come
+    first, as in ``adaptive``, and condition the rest."""
+    from scipy.ndimage import distance_transform_edt
+
+    from palpate.gpas.planning import Batch
+
+    def select(gp: Any, acq: Any, level: float, size: int, *, allowed: Any = None, score_fn: Any = None,
+               pruned_candidates: int = 2000) -> Any:
+        own = type(score_fn) is picks.BatchScore
+        if acq.name != "misclassification" or (score_fn is not None and not own):
+            return orig(gp, acq, level, size, allowed=allowed, score_fn=score_fn, pruned_candidates=pruned_candidates)
+        mean = score_fn.mean if own else gp.grid_mean
+        k_in = score_fn.k_in if own else 0
+        mask = np.ones(gp.n_grid, dtype=bool) if allowed is None else allowed.copy()
+        interior = np.zeros(0, dtype=np.intp)
+        if k_in:
+            b = orig(gp, acq, level, k_in, allowed=mask, score_fn=picks.BatchScore(acq, mean, gp.scale, level, k_in))
+            interior = np.asarray(b.indices, dtype=np.intp)
+            mask[interior] = False
+        xs, ys = np.unique(gp.grid[:, 0]), np.unique(gp.grid[:, 1])
+        inside = (mean > level).reshape(len(ys), len(xs))
+        step = (ys[1] - ys[0], xs[1] - xs[0])
+        dist = np.zeros(gp.n_grid)
+        if inside.any() and not inside.all():
+            dist = np.where(inside, distance_transform_edt(inside, sampling=step),
+                            distance_transform_edt(~inside, sampling=step)).ravel()
+        close = dist <= near
+        s0 = np.maximum(gp._s0, 1e-12)  # latent variance / signal variance
+        sf2 = gp.signal_variance
+        u = (mean - level) / np.sqrt(s0 * sf2)
+        weight = np.where(close, np.exp(-0.5 * u * u) / np.sqrt(s0 * sf2) * s0, 0.0)
+        wide = np.where(mask & close, np.exp(-0.125 * u * u) * np.sqrt(s0), -np.inf)
+        M = np.sort(np.argpartition(-wide, candidates)[:candidates])
+        G = np.union1d(np.argpartition(-weight, bands)[:bands], M)
+        G = np.union1d(G[close[G]], M)
+        rows, cols = np.concatenate([G, interior]), np.concatenate([M, interior])
+        C = gp.kernel(gp.grid[rows], gp.grid[cols])  # posterior covariance / signal variance
+        V = gp._V[: gp.n]
+        C -= V[:, rows].astype(np.float64).T @ V[:, cols].astype(np.float64)
+        var = s0[rows].copy()
+        r = gp.jitter_used  # noise variance / signal variance
+        at = {int(g): i for i, g in enumerate(rows)}
+        rowM = np.array([at[int(m)] for m in M])
+
+        def condition(j: int, i: int) -> None:
+            col, row = C[:, j].copy(), C[i, :].copy()
+            d = row[j] + r
+            var[:] = np.maximum(var - col**2 / d, 1e-12)
+            C[:] -= np.outer(col, row) / d
+
+        for k in range(len(interior)):
+            condition(len(M) + k, len(G) + k)
+        mrow = mean[rows]
+        free = np.ones(len(M), dtype=bool)
+        chosen: list[int] = []
+        for _ in range(size - len(interior)):
+            sg = np.sqrt(var * sf2)
+            w = np.exp(-0.5 * ((mrow - level) / sg) ** 2) / sg
+            w[len(G):] = 0.0
+            score = np.where(free, (w @ C[:, : len(M)] ** 2) / (C[rowM, np.arange(len(M))] + r), -np.inf)
+            j = int(np.argmax(score))
+            chosen.append(int(M[j]))
+            free[j] = False
+            condition(j, int(rowM[j]))
+        idx = np.concatenate([interior, np.asarray(chosen, dtype=np.intp)])
+        return Batch(points=np.asarray(gp.grid[idx]), indices=idx, fantasy=None)
+
+    return select
+
+
 def _interior_counted(orig: Callable[..., int]) -> Callable[..., int]:
     def count(*args: Any, **kwargs: Any) -> int:
         n = orig(*args, **kwargs)
@@ -217,6 +296,8 @@ def _patched(name: str) -> Iterator[list[str]]:
             patch(session, "interior_count", _interior_while_unfitted(picks.interior_count, int(name.rsplit("-", 1)[1])))
         elif name.startswith("interior-in-evr-"):
             patch(session, "interior_count", _interior_in_evr(picks.interior_count, int(name.rsplit("-", 1)[1])))
+        elif name.startswith("timse-"):
+            patch(session, "select_batch", _timse_batches(session.select_batch, float(name.rsplit("-", 1)[1]) * 1e-3))
         elif name.startswith("inner-contour-"):
             patch(picks.BatchScore, "pick_score", _inner_contour_picks(picks.BatchScore.pick_score,
                                                                       float(name.rsplit("-", 1)[1])))
@@ -238,6 +319,8 @@ VARIANTS = {
     "interior-unfitted-X": "X interior picks (not 2) while no plateau fit is accepted",
     "interior-in-evr-X": "X interior picks in each EVR batch too",
     "inner-contour-X": "interior picks at the contour h + X (max mu - h), not the deepest point",
+    "timse-X": "boundary picks by targeted IMSE over the grid within X mm of the contour (not the misclassification "
+               "probability)",
     "start-from-sample-means": "the plateau level's fallback from the range of the mean at the samples",
     "final-evidence-average": "the final region from the evidence-weighted mean over kernels and lengthscales",
 }

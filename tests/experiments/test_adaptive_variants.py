@@ -26,7 +26,7 @@ def variants():
 
 
 def _internals():
-    return (session.select_kernel, session.interior_count, session.Session.level_estimate, picks.INTERIOR_ABOVE,
+    return (session.select_kernel, session.interior_count, session.select_batch, session.Session.level_estimate, picks.INTERIOR_ABOVE,
             picks.BatchScore.pick_score, acquisition.MisclassificationProbability.__call__,
             levels.PlateauLevel.compute)
 
@@ -49,3 +49,34 @@ def test_every_variant_applies_and_restores(variants):
 def test_unknown_variant_is_refused(variants):
     with pytest.raises(SystemExit, match="unknown variant"), variants._patched("no-such-variant"):
         pass
+
+
+def test_timse_batches_are_distinct_allowed_candidates_near_the_contour(variants):
+    import numpy as np
+
+    from palpate.geometry import Workspace
+    from palpate.gp.model import GaussianProcess, GPHyperparameters
+    from palpate.gpas.acquisition import make_acquisition
+    from palpate.gpas.picks import BatchScore
+    from palpate.gpas.planning import select_batch
+
+    ws = Workspace(0.02, 0.01, nx=60, ny=30)
+    gp = GaussianProcess(GPHyperparameters(lengthscale=3e-3, kernel="se"), grid=ws.grid)
+    rng = np.random.default_rng(0)
+    idx = rng.choice(len(ws.grid), 30, replace=False)
+    X = ws.grid[idx]
+    gp.add(X, (np.hypot(X[:, 0] - 0.01, X[:, 1] - 0.005) < 3e-3).astype(float))
+    allowed = np.ones(len(ws.grid), dtype=bool)
+    allowed[idx] = False
+    acq = make_acquisition("misclassification")
+    timse = variants._timse_batches(select_batch, 2e-3, bands=400, candidates=100)
+    mean = gp.grid_mean
+    batch = timse(gp, acq, 0.5, 8, allowed=allowed, score_fn=BatchScore(acq, mean, gp.scale, 0.5, 2))
+    assert len(set(batch.indices.tolist())) == 8 and allowed[batch.indices].all()
+    assert (mean[batch.indices[:2]] > 0.5).all()  # the interior picks come first
+    from palpate.gpas.plateau import signed_distance_to_level
+
+    d = signed_distance_to_level(ws.grid[batch.indices[2:]], mean, ws, 0.5)
+    assert (np.abs(d) <= 2e-3 + np.hypot(0.02 / 60, 0.01 / 30)).all()  # the rest within 2 mm of the contour
+    other = timse(gp, make_acquisition("evr"), 0.5, 8, allowed=allowed)
+    assert np.array_equal(other.indices, select_batch(gp, make_acquisition("evr"), 0.5, 8, allowed=allowed).indices)
