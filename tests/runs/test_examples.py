@@ -14,7 +14,6 @@ from palpate.cli.probe import probe_group
 from palpate.cli.session import session_group
 from palpate.errors import ConfigError, DataError
 from palpate.runs.examples import EXAMPLES, example_path, regenerate, resolve_input
-from palpate.runs.maps import map_region
 from palpate.runs.protocol import PHANTOM_POSE
 from palpate.runs.recordings import recording_from_store
 from palpate.runs.store import SessionStore
@@ -55,7 +54,7 @@ def test_session_import_of_an_example_maps_one_compact_region_over_the_phantom(t
     with SessionStore(db) as store:
         rec = recording_from_store(store, sid)
     ws = rec.workspace()
-    region = map_region(rec.stiffness_map(ws), ws, 0.7)
+    region = rec.region(ws)
     parts = sorted(getattr(region, "geoms", [region]), key=lambda g: -g.area)
     truth = physical_phantom(name)
     assert len(parts) == 1, f"{len(parts)} components"

@@ -103,6 +103,32 @@ def test_the_outlier_floor_keeps_a_smooth_row(tmp_path: Path) -> None:
     assert (~loose[smooth]).sum() >= 20  # what the rule without a floor does to that row
 
 
+def test_the_region_claims_no_tissue_beyond_the_scanned_area(tmp_path: Path) -> None:
+    """A stiff disk under the last of 10 rows 3 mm apart: with that row left out the map
+    still extrapolates the disk up to the workspace's edge, but the region stops halfway
+    to where the next row would have been."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for r in range(10):
+        for u in np.arange(0, 0.05, 0.2e-3):
+            d = np.hypot(u - 0.025, r * 3e-3 - 0.026)
+            rows.append([6800 + 2000 / (1 + np.exp((d - 0.006) / 0.0008)) + rng.normal(0, 20), u, r * 3e-3, 0.0, *np.eye(3).ravel()])
+    f = tmp_path / "edge.csv"
+    np.savetxt(f, np.array(rows), delimiter=",", header=HEADER.strip(), comments="")
+    rec = import_recording(f)
+    ws = rec.workspace()
+    assert rec.row_spacing == pytest.approx(3e-3)
+    full = rec.region(ws)
+    assert full.equals(map_region(rec.stiffness_map(ws), ws, 0.7))  # a whole raster: nothing to clip
+    less = rec.without_rows([9])
+    unclipped = map_region(less.stiffness_map(ws), ws, 0.7)
+    assert unclipped.bounds[3] == pytest.approx(27e-3)  # the map's extrapolation reaches the edge
+    clipped = less.region(ws)
+    assert clipped.bounds[3] == pytest.approx(24e-3 + 1.5e-3, abs=1e-5)  # halfway to the missing row
+    assert less.support.buffer(1e-9).covers(clipped)
+    assert clipped.area < unclipped.area
+
+
 @need_data
 @pytest.mark.parametrize("name", ["exp1", "exp2", "exp4"])
 def test_real_recordings_localise_one_tumor(name: str) -> None:
@@ -111,7 +137,7 @@ def test_real_recordings_localise_one_tumor(name: str) -> None:
     s = rec.info["plane_singular_values_m"]
     assert s[2] < 0.02 * s[1]  # the sweeps lie on a plane
     ws = rec.workspace()
-    region = map_region(rec.stiffness_map(ws), ws, 0.7)
+    region = rec.region(ws)
     polys = sorted((g for g in getattr(region, "geoms", [region]) if g.area > 0.1e-4), key=lambda g: -g.area)
     assert len(polys) == 1, f"{name}: expected one tumor, got {len(polys)} regions"
     assert 0.3e-4 < polys[0].area < 8e-4
@@ -124,18 +150,19 @@ def test_real_recordings_localise_one_tumor(name: str) -> None:
 
 @need_data
 @pytest.mark.long
-@pytest.mark.xfail(reason="with rows 3.3 mm apart a dropped row through the inclusion's edge moves the boundary by "
-                          "up to 1.9 mm (exp1, row 9) and 2.0 mm (exp4, row 0) with no drift model chosen; on exp2 the "
+@pytest.mark.xfail(reason="rows are 3.3 mm (exp1) and 2.7 mm (exp4) apart: without a row over the inclusion's edge the "
+                          "edge's place between the rows either side is the map's interpolation, which moves the boundary "
+                          "by up to 1.7 mm (exp1, row 2) and 1.9 mm (exp4, row 2) with no drift model chosen; on exp2 the "
                           "evidence switches between the drift and the offset model as rows are dropped and the region "
-                          "changes from 4.4 to 1.3-8.6 cm^2 (moves of 0.6 to 22 mm)", strict=False)
+                          "changes from 4.5 to 1.3-8.6 cm^2 (moves of 0.6 to 23 mm)", strict=False)
 @pytest.mark.parametrize("name", ["exp1", "exp2", "exp4"])
 def test_real_recordings_boundary_moves_less_than_1_mm_when_a_row_is_dropped(name: str) -> None:
     rec = import_recording(RECORDINGS / f"{name}.csv")
     ws = rec.workspace()
-    full = map_region(rec.stiffness_map(ws), ws, 0.7)
+    full = rec.region(ws)
     for r in range(rec.info["rows"]):
         less = rec.without_rows([r])
-        moved = full.boundary.hausdorff_distance(map_region(less.stiffness_map(ws), ws, 0.7).boundary)
+        moved = full.boundary.hausdorff_distance(less.region(ws).boundary)
         assert moved < 1e-3, f"{name}: dropping row {r} moves the boundary by {moved * 1e3:.2f} mm"
 
 
@@ -173,7 +200,7 @@ def test_the_public_dvrk_sweeps_localise_one_compact_tumor(k: int) -> None:
 
     rec = load_file(_public_sweep(f"dvrk-exp{k}"), "pose-pickle")
     ws = rec.workspace()
-    polys = region_parts(map_region(rec.stiffness_map(ws), ws, 0.7), min_area=0.1e-4)
+    polys = region_parts(rec.region(ws), min_area=0.1e-4)
     assert len(polys) == 1, f"exp{k}: expected one tumor, got {len(polys)} regions"
     hull, long, short = region_extent(polys[0])
     assert hull > 0.85  # compact

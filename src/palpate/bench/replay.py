@@ -26,7 +26,6 @@ from palpate.gp import make_model
 from palpate.gpas import Session
 from palpate.gpas.methods import method_config
 from palpate.paths import path_length, sample_path
-from palpate.runs.maps import map_region
 from palpate.runs.recordings import RecordedTissue, SweepRecording
 
 __all__ = ["ReplayResult", "replay_method", "replay_recording"]
@@ -96,11 +95,11 @@ def replay_recording(rec: SweepRecording, methods: tuple[str, ...], *, alpha: fl
     if not methods:
         raise ConfigError("bench replay needs at least one method")
     ws = rec.workspace()
-    ref = map_region(rec.stiffness_map(ws), ws, alpha)
+    ref = rec.region(ws, alpha)
     n_rows = int(rec.rows.max() + 1)
     reduced = [rec.without_rows([r]) for r in range(n_rows)] if drop_rows else []
     drift = str(rec.info.get("drift", {}).get("model", "off"))
-    raster_drop = max((_hausdorff_mm(ref, map_region(r.stiffness_map(ws), ws, alpha)) for r in reduced), default=None)
+    raster_drop = max((_hausdorff_mm(ref, r.region(ws, alpha)) for r in reduced), default=None)
     uv = rec.uv[rec.valid]
     out = [ReplayResult(rec.name, "raster", 0.0, 0.0, raster_drop, int(len(uv)), float(path_length(rec.uv)) * 1e3, drift)]
     for m in methods:

@@ -375,7 +375,7 @@ def import_cmd(db: Path, source: str, no_detrend: bool, figure: Path | None, pos
 
     ws = rec.workspace()
     mu = rec.stiffness_map(ws)
-    boundary = map_region(mu, ws, 0.7)
+    boundary = map_region(mu, ws, 0.7, support=rec.support)
     parts = []
     for g in region_parts(boundary):
         hull, long, short = region_extent(g)
@@ -434,7 +434,7 @@ def show_cmd(db: Path, session_id: str, output: Path | None, fmt: str, frame: st
             rec = recording_from_store(store, session_id)
             ws = rec.workspace()
             mu = rec.stiffness_map(ws)
-            boundary = map_region(mu, ws, 0.7)
+            boundary = map_region(mu, ws, 0.7, support=rec.support)
             plot_samples_map(out, ws, mu, rec.uv[rec.valid], boundary=boundary, title=f"recording {rec.name} (alpha 0.7)",
                              protect=store.files())
             click.echo(f"boundary area {boundary.area * 1e4:.3f} cm^2 (alpha = 0.7)")

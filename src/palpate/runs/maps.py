@@ -40,9 +40,22 @@ def delaunay_map(points: ArrayLike, values: ArrayLike, workspace: Workspace) -> 
     return np.asarray(mu, dtype=np.float64)
 
 
-def map_region(mu: ArrayLike, workspace: Workspace, alpha: float) -> BaseGeometry:
-    """``{mu > h}`` with the thesis's implicit level ``h = min + alpha (max - min)``."""
-    return region(mu, workspace, implicit_level(mu, alpha))
+def map_region(mu: ArrayLike, workspace: Workspace, alpha: float, *, support: BaseGeometry | None = None) -> BaseGeometry:
+    """``{mu > h}`` with the thesis's implicit level ``h = min + alpha (max - min)``.
+
+    ``support``: the area the samples vouch for (a polygon, metres; for a recording
+    :attr:`palpate.runs.recordings.SweepRecording.support`). The level is then taken over
+    the grid points inside it and the region is clipped to it: where no sample reaches,
+    the map is an extrapolation and no tumor is claimed."""
+    m = np.asarray(mu, dtype=np.float64).reshape(-1)
+    if support is None:
+        return region(m, workspace, implicit_level(m, alpha))
+    import shapely
+
+    inside = shapely.contains_xy(support, workspace.grid[:, 0], workspace.grid[:, 1])
+    if not inside.any():
+        raise DataError("the support holds no grid point of the workspace")
+    return region(m, workspace, implicit_level(m[inside], alpha)).intersection(support)
 
 
 def region_parts(region: BaseGeometry, *, min_area: float = 0.0) -> list[BaseGeometry]:

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from shapely.geometry.base import BaseGeometry
 
 from palpate.errors import DataError, NoContrastError
 from palpate.geometry import Workspace, as_points
@@ -86,6 +87,32 @@ class SweepRecording:
     def workspace(self, *, nx: int = 120, ny: int = 80) -> Workspace:
         w, h = self.workspace_extent
         return Workspace(w, h, (0.0, 0.0), nx, ny)
+
+    @property
+    def row_spacing(self) -> float:
+        """The median distance (m) between neighbouring rows across the sweep (each row
+        at the median ``v`` of its samples); 0 with one row."""
+        v = np.sort([float(np.median(self.uv[self.rows == r, 1])) for r in np.unique(self.rows[self.valid])])
+        return float(np.median(np.diff(v))) if len(v) > 1 else 0.0
+
+    @property
+    def support(self) -> BaseGeometry:
+        """The scanned area (a shapely polygon, tissue coordinates, m): the convex hull of
+        the valid samples widened by half the row spacing (by the map lengthscale with one
+        row), so that it reaches halfway to the next row a raster would have had. Beyond it
+        the map extrapolates; :meth:`region` claims no tumor there."""
+        from shapely.geometry import MultiPoint
+
+        reach = 0.5 * self.row_spacing or float(np.min(self.map_lengthscale))
+        return MultiPoint(self.uv[self.valid]).convex_hull.buffer(reach)
+
+    def region(self, workspace: Workspace, alpha: float = 0.7) -> BaseGeometry:
+        """The tumor region of the recording's map on ``workspace``: ``{mu > h}`` at the
+        implicit level ``alpha`` (0.7 on the thesis's phantoms) over the scanned area,
+        clipped to it (:attr:`support`)."""
+        from palpate.runs.maps import map_region
+
+        return map_region(self.stiffness_map(workspace), workspace, alpha, support=self.support)
 
     def without_rows(self, drop: ArrayLike) -> SweepRecording:
         """The recording with the rows ``drop`` left out, cleaned again from the raw

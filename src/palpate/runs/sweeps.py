@@ -21,7 +21,6 @@ from palpate.gp.drift import DriftOptions, path_length
 from palpate.gpas.boundary import evaluate
 from palpate.paths import raster_path, sample_path
 from palpate.probe.drift import ProbeDrift
-from palpate.runs.maps import map_region
 from palpate.runs.recordings import SweepRecording, clean_samples
 from palpate.tissue.model import SigmoidTissue
 from palpate.tissue.phantoms import physical_phantom
@@ -89,5 +88,5 @@ def simulated_sweep(
 def boundary_error(rec: SweepRecording, shape: Shape, workspace: Workspace, *, alpha: float = 0.5) -> float:
     """Misclassified area (percent of the workspace) of ``rec``'s map region at the
     implicit level ``alpha`` against the true ``shape``."""
-    region = map_region(rec.stiffness_map(workspace), workspace, alpha)
+    region = rec.region(workspace, alpha)
     return float(evaluate(region, shape, workspace).error_percent)
