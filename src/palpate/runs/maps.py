@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from shapely.geometry import MultiPolygon
 from shapely.geometry.base import BaseGeometry
 
 from palpate.errors import DataError
@@ -55,7 +56,10 @@ def map_region(mu: ArrayLike, workspace: Workspace, alpha: float, *, support: Ba
     inside = shapely.contains_xy(support, workspace.grid[:, 0], workspace.grid[:, 1])
     if not inside.any():
         raise DataError("the support holds no grid point of the workspace")
-    return region(m, workspace, implicit_level(m[inside], alpha)).intersection(support)
+    clipped = region(m, workspace, implicit_level(m[inside], alpha)).intersection(support)
+    # an intersection may carry the lines and points where the two only touch
+    polys = [g for part in shapely.get_parts(clipped) for g in shapely.get_parts(part) if g.geom_type == "Polygon"]
+    return shapely.unary_union(polys) if polys else MultiPolygon()
 
 
 def region_parts(region: BaseGeometry, *, min_area: float = 0.0) -> list[BaseGeometry]:
