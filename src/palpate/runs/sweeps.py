@@ -86,7 +86,8 @@ def simulated_sweep(
 
 
 def boundary_error(rec: SweepRecording, shape: Shape, workspace: Workspace, *, alpha: float = 0.5) -> float:
-    """Misclassified area (percent of the workspace) of ``rec``'s map region at the
-    implicit level ``alpha`` against the true ``shape``."""
+    """Misclassified area (percent of the workspace) of ``rec``'s region
+    (:meth:`SweepRecording.region`: its map over the scanned area) at the implicit level
+    ``alpha`` against the true ``shape``."""
     region = rec.region(workspace, alpha)
     return float(evaluate(region, shape, workspace).error_percent)
