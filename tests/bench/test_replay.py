@@ -38,3 +38,17 @@ def test_bench_replay_cli_on_a_shipped_example(tmp_path) -> None:  # type: ignor
     assert r.exit_code == 0, r.output
     rows = json.loads(out.read_text())
     assert [d["method"] for d in rows] == ["raster", "ils-ucb"] and rows[1]["samples"] > 0
+
+
+@pytest.mark.long
+def test_the_row_drop_names_the_row_that_moves_the_boundary_most() -> None:
+    from palpate.bench.replay import _hausdorff_mm
+
+    rec = simulated_sweep(SweptPhantom(width=30e-3, height=27e-3), ProbeDrift("row", 0.3, seed=1), seed=1)
+    raster, evr = replay_recording(rec, ("evr",), iterations=1, batch_size=5, drop_rows=True)
+    ws = rec.workspace()
+    ref = rec.region(ws)
+    moves = [_hausdorff_mm(ref, rec.without_rows([r]).region(ws)) for r in range(int(rec.rows.max() + 1))]
+    assert raster.row_drop_hausdorff_mm == max(moves) and raster.row_drop_row == moves.index(max(moves))
+    assert evr.row_drop_row is not None and 0 <= evr.row_drop_row < len(moves)
+    assert f"(row {raster.row_drop_row})" in raster.line()

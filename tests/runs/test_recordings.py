@@ -154,7 +154,7 @@ def test_real_recordings_localise_one_tumor(name: str) -> None:
                           "edge's place between the rows either side is the map's interpolation, which moves the boundary "
                           "by up to 1.7 mm (exp1, row 2) and 1.9 mm (exp4, row 2) with no drift model chosen; on exp2 the "
                           "evidence switches between the drift and the offset model as rows are dropped and the region "
-                          "changes from 4.5 to 1.3-8.6 cm^2 (moves of 0.6 to 23 mm)", strict=False)
+                          "changes with it (moves of up to 23 mm)", strict=False)
 @pytest.mark.parametrize("name", ["exp1", "exp2", "exp4"])
 def test_real_recordings_boundary_moves_less_than_1_mm_when_a_row_is_dropped(name: str) -> None:
     rec = import_recording(RECORDINGS / f"{name}.csv")

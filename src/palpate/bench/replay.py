@@ -34,7 +34,8 @@ __all__ = ["ReplayResult", "replay_method", "replay_recording"]
 @dataclass(frozen=True)
 class ReplayResult:
     """One method on one recording (areas cm^2, lengths mm; ``method`` ``"raster"`` is
-    the full raster itself: its row-drop stability)."""
+    the full raster itself: its row-drop stability). ``row_drop_row``: the row whose
+    dropping moves the boundary most (None without the row-drop measurement)."""
 
     recording: str
     method: str
@@ -44,15 +45,25 @@ class ReplayResult:
     samples: int
     path_mm: float
     drift_model: str
+    row_drop_row: int | None = None
 
     def line(self) -> str:
         drop = "-" if self.row_drop_hausdorff_mm is None else f"{self.row_drop_hausdorff_mm:.2f}"
+        at = "" if self.row_drop_row is None else f" (row {self.row_drop_row})"
         return (f"{self.recording:<14} {self.method:<10} symdiff {self.symmetric_difference_cm2:6.3f} cm^2  "
-                f"hausdorff {self.hausdorff_mm:6.2f} mm  row-drop {drop:>6} mm  {self.samples:5d} samples  "
+                f"hausdorff {self.hausdorff_mm:6.2f} mm  row-drop {drop:>6} mm{at:<9}  {self.samples:5d} samples  "
                 f"{self.path_mm:7.0f} mm path  drift {self.drift_model}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def _worst(moves: list[float]) -> tuple[float | None, int | None]:
+    """The largest move (mm) and its row, or ``(None, None)`` with no rows dropped."""
+    if not moves:
+        return None, None
+    r = int(np.argmax(moves))
+    return moves[r], r
 
 
 def _hausdorff_mm(a: BaseGeometry, b: BaseGeometry) -> float:
@@ -99,15 +110,14 @@ def replay_recording(rec: SweepRecording, methods: tuple[str, ...], *, alpha: fl
     n_rows = int(rec.rows.max() + 1)
     reduced = [rec.without_rows([r]) for r in range(n_rows)] if drop_rows else []
     drift = str(rec.info.get("drift", {}).get("model", "off"))
-    raster_drop = max((_hausdorff_mm(ref, r.region(ws, alpha)) for r in reduced), default=None)
+    raster_drop, raster_row = _worst([_hausdorff_mm(ref, r.region(ws, alpha)) for r in reduced])
     uv = rec.uv[rec.valid]
-    out = [ReplayResult(rec.name, "raster", 0.0, 0.0, raster_drop, int(len(uv)), float(path_length(rec.uv)) * 1e3, drift)]
+    out = [ReplayResult(rec.name, "raster", 0.0, 0.0, raster_drop, int(len(uv)), float(path_length(rec.uv)) * 1e3, drift,
+                        raster_row)]
     for m in methods:
         region, n, length = replay_method(rec, ws, m, alpha=alpha, iterations=iterations, batch_size=batch_size, seed=seed)
-        drop = None
-        if drop_rows:
-            drop = max(_hausdorff_mm(region, replay_method(r, ws, m, alpha=alpha, iterations=iterations, batch_size=batch_size,
-                                                             seed=seed)[0]) for r in reduced)
+        drop, row = _worst([_hausdorff_mm(region, replay_method(r, ws, m, alpha=alpha, iterations=iterations,
+                                                                batch_size=batch_size, seed=seed)[0]) for r in reduced])
         out.append(ReplayResult(rec.name, m, float(region.symmetric_difference(ref).area) * 1e4, _hausdorff_mm(region, ref),
-                                drop, n, length * 1e3, drift))
+                                drop, n, length * 1e3, drift, row))
     return out

@@ -154,7 +154,7 @@ def replay(sources: tuple[str, ...], methods: tuple[str, ...], iterations: int, 
 
     SOURCES: sweep CSVs, bags, example:NAME or dataset:NAME. Per recording and method:
     symmetric difference (cm²) and Hausdorff distance (mm) to the full raster's boundary,
-    the largest Hausdorff move when one row is dropped, samples and path length."""
+    the largest Hausdorff move when one row is dropped (and that row), samples and path length."""
     from palpate.bench.replay import replay_recording
     from palpate.gpas.methods import method_config
     from palpate.runs.import_source import import_any
