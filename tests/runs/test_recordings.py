@@ -138,6 +138,8 @@ def test_real_recordings_localise_one_tumor(name: str) -> None:
     assert s[2] < 0.02 * s[1]  # the sweeps lie on a plane
     ws = rec.workspace()
     region = rec.region(ws)
+    # a whole raster's scanned area covers its map's region: the clip changes nothing
+    assert region.boundary.hausdorff_distance(map_region(rec.stiffness_map(ws), ws, 0.7).boundary) < 1e-5
     polys = sorted((g for g in getattr(region, "geoms", [region]) if g.area > 0.1e-4), key=lambda g: -g.area)
     assert len(polys) == 1, f"{name}: expected one tumor, got {len(polys)} regions"
     assert 0.3e-4 < polys[0].area < 8e-4

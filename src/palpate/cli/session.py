@@ -371,11 +371,11 @@ def import_cmd(db: Path, source: str, no_detrend: bool, figure: Path | None, pos
         f"session {sid}: recording {rec.name}, {len(rec.values)} samples in {rec.info['rows']} rows over "
         f"{w * 1e3:.1f} x {h * 1e3:.1f} mm, {rec.info['outliers']} outliers marked invalid, drift model {model}"
     )
-    from palpate.runs.maps import map_region, region_extent, region_parts
+    from palpate.runs.maps import region_extent, region_parts
 
     ws = rec.workspace()
     mu = rec.stiffness_map(ws)
-    boundary = map_region(mu, ws, 0.7, support=rec.support)
+    boundary = rec.region(ws, mean=mu)
     parts = []
     for g in region_parts(boundary):
         hull, long, short = region_extent(g)
@@ -434,7 +434,7 @@ def show_cmd(db: Path, session_id: str, output: Path | None, fmt: str, frame: st
             rec = recording_from_store(store, session_id)
             ws = rec.workspace()
             mu = rec.stiffness_map(ws)
-            boundary = map_region(mu, ws, 0.7, support=rec.support)
+            boundary = rec.region(ws, mean=mu)
             plot_samples_map(out, ws, mu, rec.uv[rec.valid], boundary=boundary, title=f"recording {rec.name} (alpha 0.7)",
                              protect=store.files())
             click.echo(f"boundary area {boundary.area * 1e4:.3f} cm^2 (alpha = 0.7)")

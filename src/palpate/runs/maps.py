@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import ArrayLike, NDArray
 from shapely.geometry import MultiPolygon
 from shapely.geometry.base import BaseGeometry
@@ -51,14 +52,12 @@ def map_region(mu: ArrayLike, workspace: Workspace, alpha: float, *, support: Ba
     m = np.asarray(mu, dtype=np.float64).reshape(-1)
     if support is None:
         return region(m, workspace, implicit_level(m, alpha))
-    import shapely
-
     inside = shapely.contains_xy(support, workspace.grid[:, 0], workspace.grid[:, 1])
     if not inside.any():
         raise DataError("the support holds no grid point of the workspace")
     clipped = region(m, workspace, implicit_level(m[inside], alpha)).intersection(support)
     # an intersection may carry the lines and points where the two only touch
-    polys = [g for part in shapely.get_parts(clipped) for g in shapely.get_parts(part) if g.geom_type == "Polygon"]
+    polys = [g for g in shapely.get_parts(shapely.get_parts(clipped)) if g.geom_type == "Polygon"]
     return shapely.unary_union(polys) if polys else MultiPolygon()
 
 

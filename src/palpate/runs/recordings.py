@@ -106,13 +106,15 @@ class SweepRecording:
         reach = 0.5 * self.row_spacing or float(np.min(self.map_lengthscale))
         return MultiPoint(self.uv[self.valid]).convex_hull.buffer(reach)
 
-    def region(self, workspace: Workspace, alpha: float = 0.7) -> BaseGeometry:
+    def region(self, workspace: Workspace, alpha: float = 0.7, *, mean: ArrayLike | None = None) -> BaseGeometry:
         """The tumor region of the recording's map on ``workspace``: ``{mu > h}`` at the
         implicit level ``alpha`` (0.7 on the thesis's phantoms) over the scanned area,
-        clipped to it (:attr:`support`)."""
+        clipped to it (:attr:`support`). ``mean``: :meth:`stiffness_map` on ``workspace``
+        where the caller has it already (N,)."""
         from palpate.runs.maps import map_region
 
-        return map_region(self.stiffness_map(workspace), workspace, alpha, support=self.support)
+        mu = self.stiffness_map(workspace) if mean is None else mean
+        return map_region(mu, workspace, alpha, support=self.support)
 
     def without_rows(self, drop: ArrayLike) -> SweepRecording:
         """The recording with the rows ``drop`` left out, cleaned again from the raw
