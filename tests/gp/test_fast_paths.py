@@ -234,3 +234,52 @@ def test_rows_dtype_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> Non
         GaussianProcess(grid=ws.grid)
     monkeypatch.delenv("PALPATE_ROWS_DTYPE")
     assert GaussianProcess(grid=ws.grid).rows_dtype == np.float64
+
+
+def _posterior_on_grid(gp: GaussianProcess) -> tuple[np.ndarray, np.ndarray]:
+    return np.array(gp.grid_mean), np.array(gp.grid_std)
+
+
+def test_grid_rows_of_a_collected_gp_are_reused_and_change_no_value() -> None:
+    import gc
+
+    from palpate.gp import model
+
+    X, y = _data(45, seed=3)
+    ref = GaussianProcess(grid=WS.grid).add(X, y)
+    expected = _posterior_on_grid(ref)
+    pred = ref.predict(WS.grid)
+    gc.collect()
+    model._SPARE_ROWS._free.clear()
+    # another GP of the grid's shape, filled with other data, then dropped (a GP holds
+    # no reference cycle: it is freed at once)
+    other = GaussianProcess(grid=WS.grid).add(*_data(60, seed=4))
+    address = other._V.__array_interface__["data"][0]
+    del other
+    assert len(model._SPARE_ROWS._free) == 1
+    gp = GaussianProcess(grid=WS.grid)
+    assert not model._SPARE_ROWS._free
+    assert gp._V.__array_interface__["data"][0] == address  # the collected GP's buffer, written over
+    gp.add(X, y)
+    mu, sd = _posterior_on_grid(gp)
+    np.testing.assert_array_equal(mu, expected[0])
+    np.testing.assert_array_equal(sd, expected[1])
+    np.testing.assert_allclose(mu, pred[0], atol=1e-9)
+    np.testing.assert_allclose(sd, pred[1], atol=1e-9)
+
+
+def test_grid_rows_still_viewed_are_not_reused() -> None:
+    import gc
+
+    from palpate.gp import model
+
+    gc.collect()
+    model._SPARE_ROWS._free.clear()
+    first = GaussianProcess(grid=WS.grid).add(*_data(30, seed=5))
+    rows = first._V[:30]  # a view of its buffer outlives the GP
+    kept = rows.copy()
+    del first
+    assert not model._SPARE_ROWS._free
+    second = GaussianProcess(grid=WS.grid).add(*_data(30, seed=6))
+    assert not np.shares_memory(second._V, rows)
+    np.testing.assert_array_equal(rows, kept)

@@ -133,12 +133,19 @@ def lattice_axes(points: F64) -> tuple[F64, F64] | None:
     order in y (index = iy * nx + ix, as :attr:`palpate.geometry.Workspace.grid`), else None."""
     if points.ndim != 2 or points.shape[1] != 2 or len(points) < 4:
         return None
-    xs = np.unique(points[:, 0])
-    ys = np.unique(points[:, 1])
-    if len(xs) * len(ys) != len(points):
+    # the first row ends where y first changes; its x values and the rows' y values must
+    # increase strictly (then they are the sorted distinct values of each coordinate)
+    changes = np.flatnonzero(points[:, 1] != points[0, 1])
+    nx = int(changes[0]) if len(changes) else len(points)
+    if len(points) % nx:
         return None
-    gx, gy = np.meshgrid(xs, ys)
-    if not (np.array_equal(gx.ravel(), points[:, 0]) and np.array_equal(gy.ravel(), points[:, 1])):
+    xs = np.array(points[:nx, 0])
+    ys = np.array(points[::nx, 1])
+    if not (np.all(np.diff(xs) > 0) and np.all(np.diff(ys) > 0)):
+        return None
+    grid = points.reshape(len(ys), nx, 2)
+    if not (np.array_equal(grid[:, :, 0], np.broadcast_to(xs, (len(ys), nx)))
+            and np.array_equal(grid[:, :, 1], np.broadcast_to(ys[:, None], (len(ys), nx)))):
         return None
     return xs, ys
 

@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+import sys
+import threading
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -126,6 +128,61 @@ def _basis(points: F64, kind: MeanBasis, origin: F64, span: F64) -> F64:
 
 #: The arrays that make up a factorisation (what set_hyperparameters keeps per hyper).
 _STATE = ("_X", "_y", "_L", "_a", "_B", "_V", "_Va", "_VB", "_s0")
+
+#: Most bytes of grid-row buffers kept for reuse (:func:`_spare_rows`).
+SPARE_ROWS_BYTES = 128 * 2**20
+
+
+class _SpareRows:
+    """Grid-row buffers of collected GPs, handed to the next GP of the same shape.
+
+    A Table 3.1 GP's rows are one 41 MB ``np.empty`` block; the C allocator maps blocks
+    of that size afresh and unmaps them when freed, so every new GP would first fault in
+    and zero all its pages (about 18 ms per trial on 2 cores of an AMD EPYC). A buffer is
+    kept only when its owner held the sole reference (no view of it is alive) and the
+    kept buffers stay within :data:`SPARE_ROWS_BYTES`. The rows of a GP are always
+    written before they are read, so a reused buffer changes no value.
+    """
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self._free: list[NDArray[np.generic]] = []
+        self._lock = threading.Lock()
+        # what sys.getrefcount reports for an array held by one mapping entry alone, as
+        # seen from _owned (the interpreter's count, measured rather than assumed)
+        probe = {"a": np.empty(1)}
+        self._sole = self._refs(probe, "a")
+
+    @staticmethod
+    def _refs(holder: Mapping[str, object], key: str) -> int:
+        return sys.getrefcount(holder[key])
+
+    def take(self, shape: tuple[int, int], dtype: np.dtype) -> NDArray[np.generic]:
+        """A kept buffer of ``shape`` and ``dtype`` (uninitialised), else a new one."""
+        with self._lock:
+            for i, a in enumerate(self._free):
+                if a.shape == shape and a.dtype == dtype:
+                    return self._free.pop(i)
+        return np.empty(shape, dtype=dtype)
+
+    def give(self, holder: Mapping[str, object], key: str) -> None:
+        """Keep ``holder[key]`` when it is an owned array that nothing else references."""
+        a = holder.get(key)
+        if not (isinstance(a, np.ndarray) and a.base is None and a.flags.writeable and a.nbytes <= self.limit):
+            return
+        del a
+        if self._refs(holder, key) != self._sole:
+            return  # a view or another object still holds it
+        with self._lock:
+            kept = sum(b.nbytes for b in self._free)
+            arr = holder[key]
+            assert isinstance(arr, np.ndarray)
+            while self._free and kept + arr.nbytes > self.limit:
+                kept -= self._free.pop(0).nbytes
+            self._free.append(arr)
+
+
+_SPARE_ROWS = _SpareRows(SPARE_ROWS_BYTES)
 
 
 @dataclass
@@ -359,13 +416,24 @@ class GaussianProcess:
         self._stash: dict[GPHyperparameters, dict[str, object]] = {}
         if bounds is None:
             ref = self.grid if self.grid is not None else np.array([[0.0, 0.0], [1.0, 1.0]])
-            lo, hi = ref.min(axis=0), ref.max(axis=0)
+            # per column: numpy's axis-0 reduction of an (N, 2) array is slow
+            lo = np.array([ref[:, 0].min(), ref[:, 1].min()])
+            hi = np.array([ref[:, 0].max(), ref[:, 1].max()])
         else:
             lo, hi = np.array(bounds[:2]), np.array(bounds[2:])
         self._origin = lo
         self._span = np.where(hi - lo > 0, hi - lo, 1.0)
         self.version = 0
         self._reset()
+
+    def __del__(self) -> None:
+        # the grid rows, and those of kept factorisations, go to the next GP of this shape
+        try:
+            _SPARE_ROWS.give(self.__dict__, "_V")
+            for state in self.__dict__.get("_stash", {}).values():
+                _SPARE_ROWS.give(state, "_V")
+        except (AttributeError, TypeError):  # interpreter shutdown: module globals are gone
+            pass
 
     # --- state -------------------------------------------------------------------
     def _reset(self) -> None:
@@ -382,7 +450,8 @@ class GaussianProcess:
         p = self.p
         self._B = np.empty((cap, p))
         N = self.n_grid
-        self._V = np.empty((cap, N), dtype=self.rows_dtype) if self.grid is not None else None
+        _SPARE_ROWS.give(self.__dict__, "_V")  # the rows being replaced, unless a kept factorisation holds them
+        self._V = _SPARE_ROWS.take((cap, N), self.rows_dtype) if self.grid is not None else None
         self._Va = np.zeros(N)
         self._VB = np.zeros((N, p))
         self._s0 = np.ones(N)
@@ -466,7 +535,7 @@ class GaussianProcess:
         B[:n] = self._B[:n]
         self._X, self._y, self._L, self._a, self._B = X, y, L, a, B
         if self._V is not None:
-            V = np.empty((new, self.n_grid), dtype=self.rows_dtype)
+            V = _SPARE_ROWS.take((new, self.n_grid), self.rows_dtype)
             V[:n] = self._V[:n]
             self._V = V
 
