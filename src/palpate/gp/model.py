@@ -424,6 +424,8 @@ class GaussianProcess:
         self._origin = lo
         self._span = np.where(hi - lo > 0, hi - lo, 1.0)
         self.version = 0
+        self._scale_of: tuple[int, int] | None = None
+        self._scale = 1.0
         self._reset()
 
     def __del__(self) -> None:
@@ -495,8 +497,11 @@ class GaussianProcess:
         """Data scale: the observed range of y (1.0 before two distinct values arrive)."""
         if self.scale_kind == "absolute" or self.n == 0:
             return 1.0
-        r = float(self._y[: self.n].max() - self._y[: self.n].min())
-        return r if r > 0 else 1.0
+        key = (self.version, self.n)
+        if self._scale_of != key:  # once per state: every pick of a batch reads it
+            r = float(self._y[: self.n].max() - self._y[: self.n].min())
+            self._scale_of, self._scale = key, (r if r > 0 else 1.0)
+        return self._scale
 
     @property
     def signal_variance(self) -> float:
