@@ -129,7 +129,7 @@ def _basis(points: F64, kind: MeanBasis, origin: F64, span: F64) -> F64:
 #: The arrays that make up a factorisation (what set_hyperparameters keeps per hyper).
 _STATE = ("_X", "_y", "_L", "_a", "_B", "_V", "_Va", "_VB", "_s0")
 
-#: Most bytes of grid-row buffers kept for reuse (:func:`_spare_rows`).
+#: Most bytes of grid-row buffers kept for reuse by later GPs (:class:`_SpareRows`).
 SPARE_ROWS_BYTES = 128 * 2**20
 
 
@@ -149,7 +149,7 @@ class _SpareRows:
         self._free: list[NDArray[np.generic]] = []
         self._lock = threading.Lock()
         # what sys.getrefcount reports for an array held by one mapping entry alone, as
-        # seen from _owned (the interpreter's count, measured rather than assumed)
+        # seen from _refs (the interpreter's count, measured rather than assumed)
         probe = {"a": np.empty(1)}
         self._sole = self._refs(probe, "a")
 
