@@ -335,7 +335,8 @@ def family_case(methods: tuple[str, ...], *, trials: int = 10, seed: int = 0, jo
 
 def help_case(*, repeats: int = 7) -> SpeedResult:
     """``palpate --help`` in a new process against ``python -c pass`` (medians, interleaved)."""
-    a, b = [], []
+    a: list[float] = []
+    b: list[float] = []
     for _ in range(repeats):
         for cmd, acc in (([sys.executable, "-m", "palpate", "--help"], a), ([sys.executable, "-c", "pass"], b)):
             t0 = time.perf_counter()
@@ -370,10 +371,10 @@ def speed_cases(*, methods: tuple[str, ...] = METHODS, seed: int = 0, repeats: i
             yield r
     if family:
         two = [r for r in tables if r.case == "table31-2-workers"]
-        base = two[0] if two else table_case(trials=table_trials, seed=seed, workers=(2,))[0]
+        default = two[0] if two else table_case(trials=table_trials, seed=seed, workers=(2,))[0]
         if not two:
-            yield base
-        yield family_case(family, trials=family_trials, seed=seed, jobs=2, baseline=base)
+            yield default
+        yield family_case(family, trials=family_trials, seed=seed, jobs=2, baseline=default)
     yield help_case()
 
 

@@ -141,7 +141,7 @@ class PalpateGroup(_OneLineErrors, click.Group):
                     continue
                 rows.append((name, cmd.get_short_help_str(limit)))
             else:
-                rows.append((name, click.utils.make_default_short_help(self.summaries[name], limit)))
+                rows.append((name, click.Command(name, help=self.summaries[name]).get_short_help_str(limit)))
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)

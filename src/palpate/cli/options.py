@@ -296,7 +296,7 @@ def check_session_size(*, n_grid: int, grid_text: str, n_initial: int, batch_siz
     )
 
     tour = max(n_initial, batch_size)
-    per_batch = batch_size
+    per_batch = float(batch_size)
     slide = 0
     if sliding and spacing_m:
         diag = math.hypot(width_m, height_m)

@@ -437,7 +437,7 @@ def fit_drift(
         scores[model] = -best[0] - opt.penalty * len(names) * math.log(prob.n)
         p = np.exp(best[1])
         hyper[model] = {k: float(val) * (scale if k.endswith("_std") else 1.0) for k, val in zip(names, p, strict=True)}
-    chosen: DriftModel = max(scores, key=lambda m: scores[m])  # type: ignore[arg-type,return-value]
+    chosen: DriftModel = max(scores, key=lambda m: scores[m])  # type: ignore[arg-type]
     baseline = np.zeros(len(v))
     steps: tuple[tuple[int, float], ...] = ()
     slope, slope_gain = False, None

@@ -35,7 +35,7 @@ import sys
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -146,7 +146,7 @@ class _SpareRows:
 
     def __init__(self, limit: int) -> None:
         self.limit = limit
-        self._free: list[NDArray[np.generic]] = []
+        self._free: list[NDArray[Any]] = []
         self._lock = threading.Lock()
         # what sys.getrefcount reports for an array held by one mapping entry alone, as
         # seen from _refs (the interpreter's count, measured rather than assumed)
@@ -157,7 +157,7 @@ class _SpareRows:
     def _refs(holder: Mapping[str, object], key: str) -> int:
         return sys.getrefcount(holder[key])
 
-    def take(self, shape: tuple[int, int], dtype: np.dtype) -> NDArray[np.generic]:
+    def take(self, shape: tuple[int, int], dtype: np.dtype[Any]) -> NDArray[Any]:
         """A kept buffer of ``shape`` and ``dtype`` (uninitialised), else a new one."""
         with self._lock:
             for i, a in enumerate(self._free):
@@ -921,7 +921,7 @@ class GaussianProcess:
         self.kernel = hyper.make_kernel()
         back = self._stash.pop(hyper, None)
         self._stash.clear()
-        if self.grid is None or 2 * len(keep["_y"]) * self.n_grid * 8 <= self.memory_budget:  # type: ignore[arg-type]
+        if self.grid is None or 2 * len(keep["_y"]) * self.n_grid * 8 <= self.memory_budget:
             self._stash[old] = keep
         if back is not None:
             n0 = int(back["n"])  # type: ignore[call-overload]

@@ -11,6 +11,7 @@ into a new session reproduces it exactly.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -335,7 +336,7 @@ class Session:
             if lvl is not None:
                 k_in = interior_count(self.config.interior_per_batch, acq, self.level_estimate(),
                                       plateau=isinstance(self.level_rule, PlateauLevel))
-            score_fn = None
+            score_fn: Callable[[F64, F64], F64] | None = None
             if self.trend or k_in:
                 score_fn = batch_score(acq, self.mean_for_level(), self.gp.scale, h, k_in)
             cov = self.config.coverage

@@ -71,7 +71,7 @@ def read_bag(path: str | os.PathLike[str], *, pose_topic: str = DEFAULT_POSE_TOP
             conns = [c for c in reader.connections if c.topic in (pose_topic, probe_topic)]
             stamped = True
             for conn, t_ns, raw in reader.messages(connections=conns):
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg: Any = reader.deserialize(raw, conn.msgtype)
                 header = getattr(msg, "header", None)
                 stamped = stamped and header is not None
                 key = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec) if header is not None else int(t_ns)
@@ -123,7 +123,7 @@ def _read_by_receive_time(p: Path, pose_topic: str, probe_topic: str) -> tuple[F
     with AnyReader([p]) as reader:
         conns = [c for c in reader.connections if c.topic in (pose_topic, probe_topic)]
         for conn, t_ns, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             if conn.topic == pose_topic:
                 q = msg.pose.position
                 poses.append((int(t_ns), float(q.x), float(q.y), float(q.z)))

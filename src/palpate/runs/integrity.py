@@ -392,7 +392,7 @@ def _readonly_storage(path: Path) -> bool:
 
 def _as_int(v: object) -> int:
     try:
-        return int(v)  # type: ignore[call-overload, no-any-return]
+        return int(v)  # type: ignore[call-overload]
     except (TypeError, ValueError):
         return -1
 

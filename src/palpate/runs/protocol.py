@@ -137,7 +137,8 @@ class PhantomPose:
         unknown = set(d) - {"origin", "tilt_deg", "yaw_deg"}
         if unknown:
             raise ConfigError(f"unknown phantom pose key(s): {', '.join(sorted(unknown))}")
-        return cls(**{k: tuple(v) if k == "origin" else v for k, v in d.items()})
+        kwargs: dict[str, Any] = {k: tuple(v) if k == "origin" else v for k, v in d.items()}
+        return cls(**kwargs)
 
 
 #: The physical protocol's phantom pose.

@@ -81,7 +81,7 @@ def physical_protocol(*, seed: int = 0, noise: float | None = None, iterations: 
         changes["session"] = physical_session_config(iterations=iterations, noise=tissue.noise, seed=seed)
     for name, typ in (("robot", RobotSpec), ("probe", ProbeSpec), ("phantom", PhantomPose)):
         if isinstance(changes.get(name), dict):
-            changes[name] = typ.from_dict(changes[name])  # type: ignore[attr-defined]
+            changes[name] = typ.from_dict(changes[name])
     return RunSpec(**changes)
 
 

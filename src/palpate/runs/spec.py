@@ -337,7 +337,7 @@ class RunSpec:
             d["session"] = SessionConfig.from_dict(d["session"])
         for name, typ in (("tissue", TissueSpec), ("robot", RobotSpec), ("probe", ProbeSpec), ("phantom", PhantomPose)):
             if name in d:
-                d[name] = typ.from_dict(d[name])  # type: ignore[attr-defined]
+                d[name] = typ.from_dict(d[name])
         if "limits" in d:
             lim = d["limits"]
             if not isinstance(lim, dict):
