@@ -136,9 +136,9 @@ SPARE_ROWS_BYTES = 128 * 2**20
 class _SpareRows:
     """Grid-row buffers of collected GPs, handed to the next GP of the same shape.
 
-    A Table 3.1 GP's rows are one 41 MB ``np.empty`` block; the C allocator maps blocks
+    A Table 3.1 GP's rows are one 41 MB ``np.empty`` block; glibc's allocator maps blocks
     of that size afresh and unmaps them when freed, so every new GP would first fault in
-    and zero all its pages (about 18 ms per trial on 2 cores of an AMD EPYC). A buffer is
+    and zero all the pages its rows touch (a table's trials paid it once each). A buffer is
     kept only when its owner held the sole reference (no view of it is alive) and the
     kept buffers stay within :data:`SPARE_ROWS_BYTES`. The rows of a GP are always
     written before they are read, so a reused buffer changes no value.
