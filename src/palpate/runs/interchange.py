@@ -146,11 +146,7 @@ def _map_coords(g: BaseGeometry, f: Callable[[F64], F64]) -> BaseGeometry:
     raise ConfigError(f"cannot export a {g.geom_type} shape")
 
 
-def _write_text(path: Path, text: str) -> None:
-    path.write_text(text, encoding="utf-8")
-
-
-def _atomic(path: Path, write: Callable[[Path], None]) -> None:
+def _atomic(path: Path, write: Callable[[Path], object]) -> None:
     """``write(tmp)`` to a temporary file beside ``path``, then move it into place
     (:func:`palpate.runs.outputs.atomic_output`)."""
     with atomic_output(path) as tmp:
@@ -174,7 +170,7 @@ def geojson(out: SessionOutputs, frame: Frame = "tissue") -> dict[str, Any]:
 def write_geojson(out: SessionOutputs, path: Path, *, frame: Frame = "tissue") -> None:
     """Write :func:`geojson` to ``path``."""
     text = json.dumps(geojson(out, frame))
-    _atomic(path, lambda p: _write_text(p, text))
+    _atomic(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
 def write_wkt(out: SessionOutputs, path: Path, *, frame: Frame = "tissue") -> None:
@@ -185,7 +181,7 @@ def write_wkt(out: SessionOutputs, path: Path, *, frame: Frame = "tissue") -> No
     for k, g in shapes_in_frame(out, frame).items():
         w.writerow([k, frame, "mm", g.wkt])
     text = buf.getvalue()
-    _atomic(path, lambda p: _write_text(p, text))
+    _atomic(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
 def _grids(out: SessionOutputs) -> dict[str, Any]:
