@@ -264,6 +264,56 @@ def final_evidence_average(sim: Any) -> float:
     return float(evaluate(region(mu, ses.workspace, h), sim.truth, ses.workspace).error_percent)
 
 
+def edge_model(sim: Any, tau: float, ell: float = 3e-3, band: float = 4e-3, iterations: int = 8) -> float:
+    """The error of the final region refitted with a model of the edge itself, from the
+    session's samples: each sample within ``band`` m of the contour ``{mu = h}`` reads
+    ``low + (high - low) sigmoid(k (d_i + delta(x_i)))``, ``d_i`` its signed distance to
+    that contour and ``low``, ``high``, ``k`` the session's plateau fit (the simulator's
+    own edge profile), with a displacement field ``delta ~ GP(0, tau^2 SE(ell))``; its
+    posterior mode (Gauss-Newton, the noise the GP's) moves the contour to
+    ``{d + delta = 0}``. Without an accepted plateau fit the session's region stands."""
+    from scipy.special import expit
+
+    from palpate.gpas.boundary import evaluate, region, supported_components
+    from palpate.gpas.plateau import signed_distance_to_level
+
+    ses = sim.session
+    post, lvl = ses.posterior(), ses.level_estimate()
+    if lvl.fit is None:
+        return float(ses.metrics(sim.truth).error_percent)
+    ws, h, fit = ses.workspace, float(lvl.value), lvl.fit
+    X, y = np.asarray(post.X), np.asarray(post.values)
+    noise = ses.gp.hyper.noise_std * ses.gp.scale
+    c, k = fit.high - fit.low, fit.slope
+
+    def se(A: Any, B: Any) -> Any:
+        return tau**2 * np.exp(-0.5 * ((A[:, None, :] - B[None, :, :]) ** 2).sum(-1) / ell**2)
+
+    d = signed_distance_to_level(X, post.mean, ws, h)
+    near = np.abs(d) < band
+    Xs, ds, ys = X[near], d[near], y[near]
+    K, delta, alpha = se(Xs, Xs), np.zeros(len(Xs)), np.zeros(len(Xs))
+    for it in range(iterations):
+        sg = expit(k * (ds + delta))
+        J = np.maximum(c * k * sg * (1.0 - sg), 1e-9)  # d reading / d displacement
+        z = delta + (ys - fit.low - c * sg) / J
+        alpha = np.linalg.solve(K + np.diag((noise / J) ** 2), z)
+        new = K @ alpha
+        done = float(np.max(np.abs(new - delta), initial=0.0)) < 1e-9
+        delta = new if it < 4 else 0.5 * (delta + new)
+        if done:
+            break
+    grid = np.asarray(ws.grid)
+    phi = signed_distance_to_level(grid, post.mean, ws, h)
+    moved = np.abs(phi) < band + 2 * ell
+    if len(Xs):
+        phi[moved] += se(grid[moved], Xs) @ alpha
+    est = region(phi, ws, 0.0)
+    if ses.config.region_needs_support and post.n:
+        est = supported_components(est, X, y, h)
+    return float(evaluate(est, sim.truth, ws).error_percent)
+
+
 @contextlib.contextmanager
 def _patched(name: str) -> Iterator[list[str]]:
     """The overrides of variant ``name``, with its patches applied while in the block."""
@@ -272,7 +322,7 @@ def _patched(name: str) -> Iterator[list[str]]:
             stack.enter_context(mock.patch.object(target, attr, new))
 
         overrides: list[str] = []
-        if name in ("base", "final-evidence-average"):
+        if name in ("base", "final-evidence-average") or name.startswith("edge-model-"):
             pass
         elif name == "start-from-sample-means":
             patch(levels.PlateauLevel, "compute", _start_from_sample_means(levels.PlateauLevel.compute))
@@ -323,6 +373,8 @@ VARIANTS = {
                "probability)",
     "start-from-sample-means": "the plateau level's fallback from the range of the mean at the samples",
     "final-evidence-average": "the final region from the evidence-weighted mean over kernels and lengthscales",
+    "edge-model-X": "the final region refitted with the sigmoid edge and a displacement field of prior std X mm (same "
+                    "samples)",
 }
 
 
@@ -364,8 +416,12 @@ def main() -> None:
                         sim = simulate(spec)
                         if a.diagnose and variant == "base":
                             diagnoses.setdefault((row.label, spec.tumor), []).append(diagnosis(sim))
-                        err = (final_evidence_average(sim) if variant == "final-evidence-average"
-                               else sim.session.metrics(sim.truth).error_percent)
+                        if variant == "final-evidence-average":
+                            err = final_evidence_average(sim)
+                        elif variant.startswith("edge-model-"):
+                            err = edge_model(sim, float(variant.rsplit("-", 1)[1]) * 1e-3)
+                        else:
+                            err = sim.session.metrics(sim.truth).error_percent
                         errors.setdefault((variant, row.label, spec.tumor), []).append(err)
     for row in rows:
         for tumor in tumors:

@@ -42,7 +42,7 @@ def test_every_variant_applies_and_restores(variants):
         with variants._patched(name) as overrides:
             during = _internals()
             changed = overrides or any(a is not b and a != b for a, b in zip(during, before, strict=True))
-            assert changed or name in ("base", "final-evidence-average"), name
+            assert changed or name in ("base", "final-evidence-average") or name.startswith("edge-model-"), name
         assert all(a is b or a == b for a, b in zip(_internals(), before, strict=True)), name
 
 
@@ -80,3 +80,17 @@ def test_timse_batches_are_distinct_allowed_candidates_near_the_contour(variants
     assert (np.abs(d) <= 2e-3 + np.hypot(0.02 / 60, 0.01 / 30)).all()  # the rest within 2 mm of the contour
     other = timse(gp, make_acquisition("evr"), 0.5, 8, allowed=allowed)
     assert np.array_equal(other.indices, select_batch(gp, make_acquisition("evr"), 0.5, 8, allowed=allowed).indices)
+
+
+def test_edge_model_without_displacement_is_the_sessions_region(variants):
+    """With a vanishing displacement prior the edge model's contour is the session's own
+    (the signed distance's zero set is the contour of the mean at the level), so the error
+    is the session's; with a displacement allowed it moves."""
+    from palpate.experiments.table31 import table31_specs
+    from palpate.experiments.trial import simulate
+
+    spec = next(s for s in table31_specs(trials=1, seed=0, methods=["adaptive"]) if s.noise == 0.05)
+    sim = simulate(spec)
+    own = sim.session.metrics(sim.truth).error_percent
+    assert variants.edge_model(sim, 1e-12) == pytest.approx(own, rel=0.02, abs=2e-3)
+    assert variants.edge_model(sim, 5e-4) != pytest.approx(own, rel=1e-6)
