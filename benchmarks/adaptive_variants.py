@@ -274,6 +274,7 @@ def edge_model(sim: Any, tau: float, ell: float = 3e-3, band: float = 4e-3, iter
     ``{d + delta = 0}``. Without an accepted plateau fit the session's region stands."""
     from scipy.special import expit
 
+    from palpate.gp.kernels import SquaredExponential
     from palpate.gpas.boundary import evaluate, region, supported_components
     from palpate.gpas.plateau import signed_distance_to_level
 
@@ -284,15 +285,11 @@ def edge_model(sim: Any, tau: float, ell: float = 3e-3, band: float = 4e-3, iter
     ws, h, fit = ses.workspace, float(lvl.value), lvl.fit
     X, y = np.asarray(post.X), np.asarray(post.values)
     noise = ses.gp.hyper.noise_std * ses.gp.scale
-    c, k = fit.high - fit.low, fit.slope
-
-    def se(A: Any, B: Any) -> Any:
-        return tau**2 * np.exp(-0.5 * ((A[:, None, :] - B[None, :, :]) ** 2).sum(-1) / ell**2)
-
+    c, k, se = fit.high - fit.low, fit.slope, SquaredExponential(ell)
     d = signed_distance_to_level(X, post.mean, ws, h)
     near = np.abs(d) < band
     Xs, ds, ys = X[near], d[near], y[near]
-    K, delta, alpha = se(Xs, Xs), np.zeros(len(Xs)), np.zeros(len(Xs))
+    K, delta, alpha = tau**2 * se(Xs, Xs), np.zeros(len(Xs)), np.zeros(len(Xs))
     for it in range(iterations):
         sg = expit(k * (ds + delta))
         J = np.maximum(c * k * sg * (1.0 - sg), 1e-9)  # d reading / d displacement
@@ -307,7 +304,7 @@ def edge_model(sim: Any, tau: float, ell: float = 3e-3, band: float = 4e-3, iter
     phi = signed_distance_to_level(grid, post.mean, ws, h)
     moved = np.abs(phi) < band + 2 * ell
     if len(Xs):
-        phi[moved] += se(grid[moved], Xs) @ alpha
+        phi[moved] += tau**2 * se(grid[moved], Xs) @ alpha
     est = region(phi, ws, 0.0)
     if ses.config.region_needs_support and post.n:
         est = supported_components(est, X, y, h)
